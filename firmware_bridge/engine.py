@@ -238,13 +238,21 @@ class BusEngine:
     def _reads(self, by_id: dict[int, list[Device]], reqs: list[tuple[int, int, int]],
                fast: bool) -> list[Reply]:
         if not fast:
+            # one status packet per device: _status inlined (this loop runs per device
+            # of every sync read, the hot path of a run)
             out: list[Reply] = []
+            follows = False
             for dev_id, address, length in reqs:
                 for d in by_id.get(dev_id, ()):
                     if d.status_return_level == 0:
                         continue
                     err, data = d.read(address, length)
-                    out.append(self._status(d, d.id, d.return_delay, err, data, follows=bool(out)))
+                    if d.hardware_error():
+                        err |= ALERT_BIT
+                    reply_id = d.id
+                    out.append(Reply(reply_id, encode_status(reply_id, err, data),
+                                     d.return_delay, follows))
+                    follows = True
             return out
         # One status packet for all: each device adds ERR ID DATA CRC (a device whose read
         # fails sends its error and no data). A device that is absent or silent leaves a

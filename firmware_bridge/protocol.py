@@ -113,9 +113,32 @@ def encode_instruction(id: int, instruction: int, params: bytes = b"") -> bytes:
     return _frame(id, stuff(bytes((instruction,)) + bytes(params)))
 
 
+# (id, error, len(params)) -> (the status packet's first 9 bytes, their CRC). Replies
+# repeat a handful of these (one per device and read length), so the header and its
+# CRC are built once; bounded, since the keys come from the wire.
+_STATUS_HEADS: dict[tuple[int, int, int], tuple[bytes, int]] = {}
+_STATUS_HEADS_MAX = 4096
+
+
 def encode_status(id: int, error: int, params: bytes = b"") -> bytes:
     """Encode a status packet (instruction 0x55; byte stuffing and CRC included)."""
-    return _frame(id, stuff(bytes((STATUS, error & 0xFF)) + bytes(params)))
+    if type(params) is not bytes:
+        params = bytes(params)
+    error &= 0xFF
+    if b"\xff\xfd" in params or error == 0xFF:
+        # stuffing may be needed (FF FF FD inside ERR+params): the general path
+        return _frame(id, stuff(bytes((STATUS, error)) + params))
+    key = (id, error, len(params))
+    head = _STATUS_HEADS.get(key)
+    if head is None:
+        length = len(params) + 4
+        raw = HEADER + bytes((id, length & 0xFF, length >> 8, STATUS, error))
+        head = (raw, crc16(raw))
+        if len(_STATUS_HEADS) < _STATUS_HEADS_MAX:
+            _STATUS_HEADS[key] = head
+    raw, crc = head
+    crc = crc16(params, crc)
+    return b"".join((raw, params, bytes((crc & 0xFF, crc >> 8))))
 
 
 def encode_fast_status(segments: list[tuple[int, int, bytes]],

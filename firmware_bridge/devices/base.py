@@ -54,6 +54,11 @@ class Device:
         self._torque_addr = spec.item("Torque Enable").address if spec.has("Torque Enable") else None
         self._hwerr_addr = (spec.item("Hardware Error Status").address
                             if spec.has("Hardware Error Status") else None)
+        self._id_addr = _byte_address(spec, "ID")
+        self._rdt_addr = _byte_address(spec, "Return Delay Time")
+        # Realtime Tick: (start, end, wrap) of the register, or None if the model has none
+        tick = spec.item("Realtime Tick") if spec.has("Realtime Tick") else None
+        self._tick_slot = (tick.address, tick.end, 1 << (8 * tick.size)) if tick else None
         for name, value in (eeprom or {}).items():
             self.preset(name, value)
 
@@ -64,7 +69,8 @@ class Device:
 
     @property
     def id(self) -> int:
-        return self.table.get("ID")
+        a = self._id_addr
+        return self.table.mem[a] if a is not None else self.table.get("ID")
 
     @property
     def secondary_id(self) -> int | None:
@@ -82,7 +88,8 @@ class Device:
     @property
     def return_delay(self) -> float:
         """Return Delay Time in seconds (register units of 2 us)."""
-        return self.table.get("Return Delay Time") * 2e-6
+        a = self._rdt_addr
+        return (self.table.mem[a] if a is not None else self.table.get("Return Delay Time")) * 2e-6
 
     @property
     def status_return_level(self) -> int:
@@ -227,9 +234,11 @@ class Device:
         self.reboot_count += 1
 
     def _update_tick(self) -> None:
-        if self.spec.has("Realtime Tick"):
+        slot = self._tick_slot
+        if slot is not None:     # every read runs this: the register's bytes directly
+            a, e, wrap = slot
             ms = int((self.clock() - self._boot_time) * 1000.0)
-            self.table.set("Realtime Tick", ms % 32768)
+            self.table.mem[a:e] = (ms % 32768 % wrap).to_bytes(e - a, "little")
 
     # -- EEPROM image (for the EEPROM store) ----------------------------------------------
     def eeprom_image(self) -> bytes:
@@ -243,6 +252,14 @@ class Device:
             if it.eeprom and it.writable and it.end <= len(image):
                 self.table.mem[it.address:it.end] = image[it.address:it.end]
         self._after_write([(it, self.table.get(it.name)) for it in self.spec.items if it.eeprom and it.writable])
+
+
+def _byte_address(spec: TableSpec, name: str) -> int | None:
+    """The address of a one-byte unsigned item (read as ``mem[address]``), else None."""
+    if not spec.has(name):
+        return None
+    it = spec.item(name)
+    return it.address if it.size == 1 and not it.signed else None
 
 
 def _fits(it: Item, value: int) -> bool:

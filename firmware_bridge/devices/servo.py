@@ -179,8 +179,10 @@ class ServoDevice(Device):
         t = self.table
         end = address + length
         if end <= t.indirect_start:        # no Indirect Data involved: plain interval test
-            if any(address < hi and end > lo for lo, hi in MEASURED):
-                self._refresh_measured(address, end)
+            for lo, hi in MEASURED:        # (a loop, not any(genexpr): this runs per read)
+                if address < hi and end > lo:
+                    self._refresh_measured(address, end)
+                    return
         elif any(t.touches(address, length, lo, hi) for lo, hi in MEASURED):
             self._refresh_measured()
 
@@ -221,6 +223,29 @@ class ServoDevice(Device):
             self._mirror_errors(st)
         fresh = self._fresh
         if fresh == self._all_fresh:
+            return
+        # The bits of the items in [lo, hi), cached per range (a sync read asks for the
+        # same range every time): when they are all fresh there is nothing to convert.
+        try:
+            need = self._range_bits[lo, hi]
+        except AttributeError:
+            self._range_bits = {}
+            need = None
+        except KeyError:
+            need = None
+        if need is None:
+            need = 0
+            for k, slot in enumerate(self._measured_slots):
+                if slot[1] < hi and slot[2] > lo:
+                    need |= 1 << k
+            k = len(self._measured_slots)
+            if lo <= self._moving_addr < hi:
+                need |= 1 << k
+            if lo <= self._moving_status_addr < hi:
+                need |= 1 << (k + 1)
+            if len(self._range_bits) < 256:
+                self._range_bits[lo, hi] = need
+        if fresh & need == need:
             return
         mem = self.table.mem
         for k, (field, a, e, signed, scale, vlo, vhi) in enumerate(self._measured_slots):

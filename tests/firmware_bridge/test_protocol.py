@@ -141,3 +141,24 @@ def test_partial_header_claiming_long_length_does_not_block_next_packet():
 def test_status_packets_can_be_ignored():
     st = H(VECTORS[0][2][0])
     assert PacketParser(accept_status=False).feed(st) == []
+
+
+def test_status_with_cached_header_is_byte_identical_to_the_general_framing():
+    # encode_status reuses a cached header and header CRC per (id, error, length) and
+    # falls back to stuffing when FF FF FD could appear; both must give the same bytes
+    # as framing the stuffed body from scratch (the e-manual's definition).
+    from firmware_bridge.protocol import _frame
+
+    rng = random.Random(7)
+    pieces = [b"\xff", b"\xfd", b"\xff\xff\xfd", b"\x00", b"\x55", b"\xff\xfd"]
+    for _ in range(3000):
+        params = b"".join(rng.choice(pieces) if rng.random() < 0.5 else bytes((rng.randrange(256),))
+                          for _ in range(rng.randrange(12)))
+        dev_id, error = rng.randrange(253), rng.choice([0, 0x80, 0x84, 0xFF, rng.randrange(256)])
+        want = _frame(dev_id, stuff(bytes((0x55, error)) + params))
+        for _ in range(2):                     # the first call fills the cache, the second uses it
+            assert encode_status(dev_id, error, params) == want
+        assert encode_status(dev_id, error, bytearray(params)) == want
+        assert encode_status(dev_id, error | 0x100, params) == want     # error is masked to a byte
+        (st,) = PacketParser().feed(want)
+        assert (st.id, st.error, st.params) == (dev_id, error, params)
