@@ -1,12 +1,14 @@
 """A hardware-in-the-loop run: the world, the servo bus and the firmware, in real time.
 
 ``Run(config).execute()`` builds the world (robot on terrain at a seeded start pose),
-puts the robot's servos and contact hub on a bus behind a pty (or TCP port), starts the
-firmware as a child process with the port substituted, and then runs one loop on one
-thread (DESIGN.md)::
+puts the robot's servos and contact hub on a bus behind a pty (or TCP port) served by a
+process of its own (``firmware_bridge.bus_process``, joined to the world through the
+shared-memory seam ``firmware_bridge.shared_io``), starts the firmware as a child
+process with the port substituted, and then runs the physics loop::
 
-    select() on the bus until the next physics deadline or reply due time
-    serve bus packets; at the deadline step the world; log; check stop conditions
+    sleep until the next physics deadline; step the world; log; check stop conditions
+
+A physics step therefore never delays a reply, nor a request a step (docs/realtime.md).
 
 It stops when the firmware exits, after ``duration``, after ``distance``, at the
 terrain's edge, or on SIGINT/SIGTERM, and always leaves a complete run directory
@@ -30,13 +32,11 @@ import numpy as np
 
 from firmware_bridge.errors import MerbenchError
 
-from firmware_bridge.bus import Bus
+from firmware_bridge.bus_process import BusProcess
 from firmware_bridge.bus_spec import robot_bus_spec
-from firmware_bridge.capture import CaptureWriter
-from firmware_bridge.commands import device_models
-from firmware_bridge.devices import build_devices
-from firmware_bridge.engine import BusEngine
-from firmware_bridge.transports import open_transport
+from firmware_bridge.servo_io import HardwareError
+from firmware_bridge.shared_io import SharedSeam
+from firmware_bridge.timing import set_timer_slack
 
 from . import analysis
 from .firmware_process import (FirmwareProcess, default_firmware_command, describe_exit,
@@ -99,26 +99,6 @@ class _Stop(Exception):
     pass
 
 
-class _CountingEngine:
-    """The bus engine, counting replies and status packets that carry an error."""
-
-    def __init__(self, engine):
-        self.engine = engine
-        self.replies = 0
-        self.errors = 0
-
-    def feed(self, data: bytes, line_baud: int | None = None) -> list:
-        replies = self.engine.feed(data, line_baud)
-        self.replies += len(replies)
-        for r in replies:
-            if len(r.data) > 8 and r.data[8] & 0x7F:  # status packet's error byte
-                self.errors += 1
-        return replies
-
-    def tick(self) -> None:
-        self.engine.tick()
-
-
 class Run:
     """One run; see the module docstring."""
 
@@ -133,12 +113,21 @@ class Run:
         self.robot = load_robot(cfg.robot)
         self.field = load_terrain(cfg.terrain)
         self.bus_spec = robot_bus_spec(cfg.robot)
+        by_id = {i for d in self.bus_spec.devices for i in d.ids}
+        missing = [s.id for s in self.robot.servos if s.id not in by_id]
+        if missing or self.robot.hub_id not in by_id:
+            raise MerbenchError(f"bus spec of {self.robot.name} lacks device "
+                                f"{(missing or [self.robot.hub_id])[0]}")
         # the port first: a busy port or a bad link is an error before anything is written
-        self.transport = open_transport(cfg.transport)
+        self.bus = BusProcess(cfg.robot, cfg.transport, timing=cfg.timing,
+                              ignore_baud=cfg.ignore_baud)
+        self.seam = None
         try:
             self._build_world_and_bus()
         except BaseException:
-            self.transport.close()
+            self.bus.stop()
+            if self.seam is not None:
+                self.seam.close()
             raise
 
     def _build_world_and_bus(self) -> None:
@@ -171,26 +160,12 @@ class Run:
                                        self.rd.path, rate_hz=cfg.mocap_rate,
                                        noise_px=cfg.mocap_noise_px, mavlink=cfg.mavlink,
                                        seed=cfg.seed)
-        # The bus: the robot's servos and hub; devices keep sim time.
-        self.devices = build_devices(self.bus_spec, clock=lambda: self.world.time)
-        by_id = {d.id: d for d in self.devices}
-        self.servo_devices = [by_id.get(s.id) for s in self.robot.servos]
-        missing = [s.id for s in self.robot.servos if s.id not in by_id]
-        if missing or self.robot.hub_id not in by_id:
-            raise MerbenchError(f"bus spec of {self.robot.name} lacks device "
-                                f"{(missing or [self.robot.hub_id])[0]}")
-        self.world.bind_servos({s.joint: by_id[s.id] for s in self.robot.servos})
-        self.world.bind_contact_hub(by_id[self.robot.hub_id])
-        self.engine = _CountingEngine(BusEngine(self.devices, lambda: self.world.time))
-        self.capture = CaptureWriter(self.rd.file("bus_capture.jsonl"), started=time.monotonic(),
-                                     baud=self.bus_spec.baud, timing=cfg.timing,
-                                     transport=self.transport.description,
-                                     devices=device_models(self.bus_spec.devices))
-        self.bus = Bus(self.transport, self.engine, timing=cfg.timing, baud=self.bus_spec.baud,
-                       ignore_baud=cfg.ignore_baud, capture=self.capture)
-        self.port = getattr(self.transport, "link", None) or getattr(
-            self.transport, "slave_path", None) or self.transport.description
-        self.port = str(self.port)
+        # The bus (its own process) meets the world in the seam: slot k is joint k.
+        self.seam = SharedSeam.create(len(self.world.joint_names))
+        self.world.attach_seam(self.seam)
+        self.bus.serve(self.seam.path, list(self.world.servo_ids), self.robot.hub_id,
+                       self.rd.file("bus_capture.jsonl"), capture_started=time.monotonic())
+        self.port = self.bus.port
 
     # -- logs ---------------------------------------------------------------------
     def _open_logs(self) -> None:
@@ -247,7 +222,8 @@ class Run:
             "terrain": self.field.name, "terrain_rg": self.field.rg, "seed": cfg.seed,
             "start": {"x": self.start[0], "y": self.start[1], "yaw": self.start[2]},
             "physics": asdict(self.world.physics), "bus": {"baud": self.bus_spec.baud,
-            "timing": cfg.timing, "port": self.port, "transport": self.transport.description},
+            "timing": cfg.timing, "port": self.port, "transport": self.bus.description,
+            "process_pid": self.bus.pid},
             "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in cfg.__dict__.items()},
         })
         self._open_logs()
@@ -278,6 +254,7 @@ class Run:
                 self.firmware.start()
                 self.rd.events.emit("firmware_start", pid=self.firmware.pid, argv=self.firmware.argv)
             self.scheduler = self._realtime_scheduling()
+            set_timer_slack()                 # steps wake on time (timing.py)
             # Everything built so far lives for the whole run: freeze it out of the
             # garbage collector's reach, so a full collection cannot stall the loop
             # (measured: a 114 ms stall inside a long-lived test process).
@@ -332,24 +309,17 @@ class Run:
         self._signal = signal.Signals(signum).name
 
     def _loop(self, check: Callable[[], bool]) -> None:
-        """Serve the bus and step the world in real time until ``check()`` is true
-        (it is called at 20 Hz of wall time, and may also raise ``_Stop``)."""
-        cfg, w, bus, pacer = self.cfg, self.world, self.bus, self.pacer
+        """Step the world in real time until ``check()`` is true (it is called at 20 Hz
+        of wall time, and may also raise ``_Stop``). The bus serves in its own process."""
+        cfg, w, pacer = self.cfg, self.world, self.pacer
         next_poll = next_progress = time.monotonic()
         while True:
             now = time.monotonic()
             if not pacer.due(now):
-                due = bus.next_deadline()
-                wake = pacer.next_deadline() if due is None else min(pacer.next_deadline(), due)
-                if wake > now:
-                    select.select([bus], [], [], wake - now)
-                    now = time.monotonic()
-                # A step that has come due goes first: serving a large request (a 34-servo
-                # Sync Write with a Fast Sync Read, ~1 ms) must not make it late; the
-                # request waits at most one step, and replies keep their wire timing.
-                if not pacer.due(now):
-                    bus.service(now)
-                    continue
+                wait = pacer.next_deadline() - now
+                if wait > 0:
+                    select.select([], [], [], wait)      # µs resolution, timer slack set
+                continue
             resyncs = pacer.resyncs
             late = pacer.mark_step(now)
             self._late.append(late)
@@ -359,7 +329,6 @@ class Run:
                 self.rd.events.emit("resync", behind_s=round(late, 3))
             w.step()
             self._log(now - self._wall0)
-            bus.service(time.monotonic())
             if now >= next_poll:
                 next_poll = now + 0.05
                 self._device_events()
@@ -404,6 +373,11 @@ class Run:
 
     def _check_stops(self, fx0, fx1, fy0, fy1) -> None:
         cfg, w = self.cfg, self.world
+        if not self.bus.alive():
+            self.rd.events.emit("error", message="the bus process died",
+                                code=self.bus.proc.returncode)
+            self._stop_reason = "error"
+            raise _Stop
         if self.firmware is not None:
             code = self.firmware.poll()
             if code is not None:
@@ -427,16 +401,17 @@ class Run:
 
     def _device_events(self) -> None:
         """Log hardware errors and Bus Watchdog expiries as they appear (20 Hz poll)."""
-        seen = self._seen
-        for s, d in zip(self.robot.servos, self.servo_devices):
-            hw = d.hardware_error()
-            wd = d.table.get("Bus Watchdog") == -1
-            old_hw, old_wd = seen.get(s.id, (0, False))
+        seen, w, seam = self._seen, self.world, self.seam
+        for k, (sid, joint) in enumerate(zip(w.servo_ids, w.joint_names)):
+            hw = int(w.servo_state(joint).hardware_error)
+            wd = seam.watchdog_expired(k)
+            old_hw, old_wd = seen.get(sid, (0, False))
             if hw != old_hw and hw:
-                self.rd.events.emit("hardware_error", id=s.id, joint=s.joint, status=hw)
+                self.rd.events.emit("hardware_error", id=sid, joint=joint, status=hw,
+                                    bits=str(HardwareError(hw)))
             if wd and not old_wd:
-                self.rd.events.emit("watchdog_expired", id=s.id, joint=s.joint)
-            seen[s.id] = (hw, wd)
+                self.rd.events.emit("watchdog_expired", id=sid, joint=joint)
+            seen[sid] = (hw, wd)
 
     def _distance(self) -> float:
         if not self._head_xy:
@@ -466,11 +441,12 @@ class Run:
         fw_code = self._shutdown_firmware() if getattr(self, "firmware", None) else None
         if self.cfg.progress and sys.stderr.isatty():
             print(file=sys.stderr)
-        for closer in (self.bus.close, self.capture.close):
-            try:
-                closer()
-            except Exception:  # closing must not hide the run's own outcome
-                pass
+        try:
+            self._bus_final = self.bus.stop()
+        except Exception as e:  # closing must not hide the run's own outcome
+            self._bus_final = {"error": str(e)}
+        self.seam_counts = self.seam.bus_counts()
+        self.seam.close()
         self._scheduler_used = getattr(self, "scheduler", "normal")
         self._restore_scheduling()
         summary = self._summary(fw_code)
@@ -535,7 +511,7 @@ class Run:
             "lost_time_s": round(pacer.lost_time, 3),
             "overrun_threshold_ms": 2.0,
             "step_lateness_ms": self._lateness(),
-            "cpu": self._cpu(wall),
+            "cpu": self._cpu(wall, self._bus_final.get("cpu_s")),
             "worst_lateness_ms": round(pacer.worst_lateness * 1e3, 3),
             "fell_behind_realtime": bool(pacer.overruns),
             "bus": self._bus_stats(),
@@ -556,21 +532,27 @@ class Run:
                 "over_2ms": int((late > 2).sum()), "steps": int(late.size)}
 
     @staticmethod
-    def _cpu(wall: float) -> dict[str, Any]:
-        """CPU seconds of the bench process and of its reaped children (the firmware)."""
+    def _cpu(wall: float, bus_s: float | None) -> dict[str, Any]:
+        """CPU seconds of the bench (world) process, of the bus process (as it reported
+        them) and of the firmware (the other reaped children)."""
         import resource
 
         me = resource.getrusage(resource.RUSAGE_SELF)
         kids = resource.getrusage(resource.RUSAGE_CHILDREN)
-        bench, fw = me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime
-        return {"bench_s": round(bench, 3), "firmware_s": round(fw, 3),
-                "bench_fraction": round(bench / wall, 3) if wall > 0 else None,
-                "firmware_fraction": round(fw / wall, 3) if wall > 0 else None}
+        bench, children = me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime
+        bus = bus_s or 0.0
+        fw = max(children - bus, 0.0)
+        frac = lambda x: round(x / wall, 3) if wall > 0 else None  # noqa: E731
+        return {"bench_s": round(bench, 3), "bus_s": round(bus, 3), "firmware_s": round(fw, 3),
+                "bench_fraction": frac(bench), "bus_fraction": frac(bus),
+                "firmware_fraction": frac(fw)}
 
     def _bus_stats(self) -> dict[str, Any]:
-        return {"requests": self.bus.requests, "replies": self.engine.replies,
-                "errors": self.engine.errors, "baud": self.bus_spec.baud,
-                "timing": self.cfg.timing}
+        final = self._bus_final
+        counts = {k: final[k] for k in ("requests", "replies", "errors") if k in final} \
+            or self.seam_counts
+        return {**counts, "baud": self.bus_spec.baud, "timing": self.cfg.timing,
+                **({"error": final["error"]} if "error" in final else {})}
 
     def _plots(self) -> None:
         from .run_plots import displacement_plot, trajectory_plot

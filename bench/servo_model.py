@@ -618,10 +618,10 @@ class ServoBank:
         """Goal positions in effect (rad, present-position coordinate, after limits)."""
         return self._goal.copy()
 
-    def _snapshot(self) -> list:
-        """Every servo's measured values, computed together (vectorised) once per update
-        and only when the bus asks: per servo a ready ``ServoState`` slot (None until
-        built) and the arrays it is built from, as Python lists."""
+    def state_columns(self) -> tuple[np.ndarray, ...]:
+        """Every servo's measured values, vectorised: one array per ``ServoState`` field,
+        in field order (what ``state`` builds from, and what a bus in another process
+        is sent through ``firmware_bridge.shared_io``)."""
         v, p, on, active = self._v, self._p, self._on, self._active
         lin = np.maximum(-self._C0, np.minimum(self._C0, self._A0_meas - self._A1 * v))
         B1w = self._B1 * v
@@ -635,9 +635,13 @@ class ServoBank:
                            int(MovingStatus.FOLLOWING_ERROR), 0)
         pwm = np.where(on, np.clip((T / self._b + v) / self._wi, -1.0, 1.0), 0.0)
         moving = (np.abs(v) > self._moving_thr) | active
-        cols = (p, v, T / self._kt, pwm, moving, status, self._volt, self._temp, self._hw, on,
+        return (p, v, T / self._kt, pwm, moving, status, self._volt, self._temp, self._hw, on,
                 self._pref, self._vref)
-        self._snap = [[None] * self.n] + [c.tolist() for c in cols]
+
+    def _snapshot(self) -> list:
+        """``state_columns`` once per update and only when the bus asks: per servo a
+        ready ``ServoState`` slot (None until built) and the columns as Python lists."""
+        self._snap = [[None] * self.n] + [c.tolist() for c in self.state_columns()]
         return self._snap
 
     def state(self, i: int) -> ServoState:

@@ -8,7 +8,10 @@ runs the servo firmware and sets the motors.
 
 The bus side plugs in through ``bind_servo`` / ``bind_contact_hub`` (the seam of
 docs/contracts.md): the world polls each bound device's ``command_version`` at the servo
-rate and sets its ``state_source``. In-process controllers may call ``set_command``.
+rate and sets its ``state_source``. A bus in another process plugs in through
+``attach_seam`` (``firmware_bridge.shared_io``): the world takes changed commands from
+it at the servo rate and publishes states, contacts and sim time into it. In-process
+controllers may call ``set_command``.
 
 Deterministic: the same specs, seed and command sequence give an identical trajectory
 (``deterministicOverlappingPairs=1``, no saveState/restoreState, a fresh client per
@@ -182,6 +185,7 @@ class World:
         self._devices: list[tuple[int, Any]] = []
         self._versions: dict[int, int] = {}
         self._hub = None
+        self._seam = None
         self._q, self._qd = self.engine.joint_states()
         self.contacts.sample()
 
@@ -220,6 +224,18 @@ class World:
         self._hub = hub
         hub.state_source = self.contacts.state
 
+    def attach_seam(self, seam: Any) -> None:
+        """Exchange servo I/O with a bus in another process through ``seam`` (a
+        ``SharedSeam`` whose slot k is joint ``joint_names[k]``): the current states,
+        contacts and time are published at once, then after every update."""
+        if seam.slots != len(self.joint_names):
+            raise ValueError(f"the seam has {seam.slots} slots; the robot has "
+                             f"{len(self.joint_names)} servos")
+        self._seam = seam
+        seam.publish_states(self.bank.state_columns())
+        seam.publish_contacts(self.contacts.state())
+        seam.time = self.time
+
     def set_command(self, joint: str, command: ServoCommand) -> None:
         """Command a servo directly (in-process controllers, tests)."""
         self.bank.set_command(self.joint_names.index(joint), command)
@@ -234,6 +250,10 @@ class World:
             self._steps += 1
             if self._steps % self._contact_every == 0:
                 self.contacts.sample()
+                if self._seam is not None:
+                    self._seam.publish_contacts(self.contacts.state())
+            if self._seam is not None:
+                self._seam.time = self._steps * self.dt
 
     def _servo_update(self) -> None:
         q, qd = self._q, self._qd = self.engine.joint_states()
@@ -243,8 +263,14 @@ class World:
             if v != versions[i]:
                 versions[i] = v
                 self.bank.set_command(i, dev.command)
+        seam = self._seam
+        if seam is not None:
+            for i, cmd in seam.changed_commands():
+                self.bank.set_command(i, cmd)
         target, force = self.bank.step(self._zero + self._dir * q, self._dir * qd)
         self.engine.drive(self._dir * target, force)
+        if seam is not None:
+            seam.publish_states(self.bank.state_columns())
 
     @property
     def time(self) -> float:

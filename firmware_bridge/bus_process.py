@@ -1,0 +1,274 @@
+"""The servo bus in a process of its own, joined to the physics through a ``SharedSeam``.
+
+``merbench run`` starts it (``BusProcess``) so that replies never wait behind a physics
+step and a request never delays one (docs/realtime.md). The child runs
+``python -m firmware_bridge.bus_process`` and talks JSON lines:
+
+1. It opens the transport and builds the devices, then prints
+   ``{"ready": true, "port": ..., "description": ...}``, or ``{"error": "..."}`` and
+   exits 2 (a busy port, a bad spec): the parent fails before it writes anything.
+2. It waits for one line on stdin, ``{"serve": {"seam": PATH, "slots": [ID, ...],
+   "hub": ID, "capture": PATH or null, "capture_started": MONOTONIC_S}}``: slot k of the
+   seam is the servo with ID ``slots[k]``.
+3. It serves until stdin closes or reads ``{"stop": true}`` (SIGINT is ignored: on
+   Ctrl-C the parent still needs the bus while the firmware shuts down; SIGTERM ends
+   it too), then prints ``{"stats": {...}}`` and exits 0.
+
+Devices keep sim time (the seam's clock): Realtime Tick and the Bus Watchdog follow the
+simulation, as in one process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import select
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from .errors import MerbenchError, TransportError
+
+PUBLISH_FLAGS_S = 0.05      # watchdog flags and counters to the seam, s
+IDLE_S = 0.005              # longest select() without traffic (Bus Watchdog ticks)
+
+
+# -- the child ---------------------------------------------------------------------------
+class _CountingEngine:
+    """The bus engine, counting replies and status packets that carry an error."""
+
+    def __init__(self, engine):
+        self.engine = engine
+        self.replies = 0
+        self.errors = 0
+
+    def feed(self, data: bytes, line_baud: int | None = None) -> list:
+        replies = self.engine.feed(data, line_baud)
+        self.replies += len(replies)
+        for r in replies:
+            if len(r.data) > 8 and r.data[8] & 0x7F:  # status packet's error byte
+                self.errors += 1
+        return replies
+
+    def tick(self) -> None:
+        self.engine.tick()
+
+
+def _say(obj: dict) -> None:
+    sys.stdout.write(json.dumps(obj) + "\n")
+    sys.stdout.flush()
+
+
+def _read_line(fd: int, buf: bytearray) -> str | None:
+    """Read what stdin has; the first complete line, '' at EOF, None if incomplete."""
+    chunk = os.read(fd, 65536)
+    if not chunk:
+        return ""
+    buf.extend(chunk)
+    if b"\n" in buf:
+        line, _, rest = bytes(buf).partition(b"\n")
+        buf[:] = rest
+        return line.decode() or " "
+    return None
+
+
+def child_main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m firmware_bridge.bus_process")
+    ap.add_argument("--robot", required=True, help="robot spec name or path (its bus)")
+    ap.add_argument("--transport", default="pty://")
+    ap.add_argument("--timing", default="wire", choices=("wire", "fast"))
+    ap.add_argument("--ignore-baud", action="store_true")
+    args = ap.parse_args(argv)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
+
+    from .bus import Bus
+    from .bus_spec import robot_bus_spec
+    from .capture import CaptureWriter
+    from .commands import device_models
+    from .devices import ServoDevice, ContactHubDevice, build_devices
+    from .engine import BusEngine
+    from .shared_io import SharedSeam
+    from .timing import set_timer_slack
+    from .transports import open_transport
+
+    seam_box: list[SharedSeam] = []
+    clock = lambda: seam_box[0].clock() if seam_box else 0.0  # noqa: E731
+    try:
+        spec = robot_bus_spec(args.robot)
+        devices = build_devices(spec, clock=clock)
+        transport = open_transport(args.transport)
+    except MerbenchError as e:
+        _say({"error": str(e)})
+        return 2
+    port = getattr(transport, "link", None) or getattr(transport, "slave_path", None) \
+        or transport.description
+    _say({"ready": True, "port": str(port), "description": transport.description,
+          "baud": spec.baud, "devices": device_models(devices)})
+
+    buf = bytearray()
+    line = None
+    while line is None and not stop:
+        r, _, _ = select.select([0], [], [], 0.5)
+        if r:
+            line = _read_line(0, buf)
+    if not line or not line.strip():
+        transport.close()
+        return 0
+    serve = json.loads(line)["serve"]
+    seam = SharedSeam.attach(serve["seam"])
+    seam_box.append(seam)
+    by_id = {d.id: d for d in devices}
+    slots: list[tuple[int, Any]] = []
+    for k, dev_id in enumerate(serve["slots"]):
+        d = by_id.get(dev_id)
+        if not isinstance(d, ServoDevice):
+            _say({"error": f"the bus has no servo with ID {dev_id}"})
+            return 2
+        d.state_source = seam.state_source(k)
+        slots.append((k, d))
+    hub = by_id.get(serve.get("hub"))
+    if isinstance(hub, ContactHubDevice):
+        hub.state_source = seam.contact_state
+
+    engine = _CountingEngine(BusEngine(devices, clock))
+    capture = None
+    if serve.get("capture"):
+        capture = CaptureWriter(serve["capture"], started=serve.get("capture_started",
+                                time.monotonic()), baud=spec.baud, timing=args.timing,
+                                transport=transport.description, devices=device_models(devices))
+    bus = Bus(transport, engine, timing=args.timing, baud=spec.baud,
+              ignore_baud=args.ignore_baud, capture=capture)
+    bus.tick_interval = IDLE_S
+    set_timer_slack()
+    versions = [-1] * len(slots)
+    expired = [False] * len(slots)
+    fds = [bus.fileno(), 0]
+    next_flags = 0.0
+    try:
+        while not stop:
+            now = time.monotonic()
+            due = bus.next_deadline()
+            wait = IDLE_S if due is None else min(IDLE_S, max(due - now, 0.0))
+            r, _, _ = select.select(fds, [], [], wait)
+            if 0 in r:
+                line = _read_line(0, buf)
+                if line is not None and (not line.strip() or json.loads(line).get("stop")):
+                    break
+            now = time.monotonic()
+            bus.service(now)
+            for k, d in slots:                   # publish what the firmware changed
+                v = d.command_version
+                if v != versions[k]:
+                    versions[k] = v
+                    seam.publish_command(k, d.command)
+            if now >= next_flags:
+                next_flags = now + PUBLISH_FLAGS_S
+                for k, d in slots:
+                    e = d.table.get("Bus Watchdog") == -1
+                    if e != expired[k]:
+                        expired[k] = e
+                        seam.set_watchdog_expired(k, e)
+                seam.set_bus_counts(bus.requests, engine.replies, engine.errors)
+        # last replies still due go out before the port closes
+        end = time.monotonic() + 0.05
+        while bus.next_deadline() is not None and time.monotonic() < end:
+            bus.service(time.monotonic())
+    finally:
+        seam.set_bus_counts(bus.requests, engine.replies, engine.errors)
+        bus.close()
+        seam.close()
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    _say({"stats": {"requests": bus.requests, "replies": engine.replies,
+                    "errors": engine.errors, "cpu_s": round(me.ru_utime + me.ru_stime, 3)}})
+    return 0
+
+
+# -- the parent's handle --------------------------------------------------------------------
+class BusProcess:
+    """Starts and stops the bus child (see the module docstring).
+
+    ``BusProcess(robot, transport_url, timing=..., ignore_baud=...)`` returns once the
+    port is open (``port``, ``description``) or raises ``TransportError`` with the
+    child's message.
+    """
+
+    def __init__(self, robot: str | os.PathLike, transport: str = "pty://", *,
+                 timing: str = "wire", ignore_baud: bool = False, ready_timeout: float = 30.0):
+        argv = [sys.executable, "-m", "firmware_bridge.bus_process", "--robot", str(robot),
+                "--transport", transport, "--timing", timing]
+        if ignore_baud:
+            argv.append("--ignore-baud")
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parents[1])
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     env=env, text=True, bufsize=1)
+        self.stats: dict[str, Any] = {}
+        msg = self._message(ready_timeout)
+        if msg is None or "error" in msg:
+            self.proc.wait(timeout=5)
+            why = msg["error"] if msg else f"the bus process exited ({self.proc.returncode})"
+            raise TransportError(why)
+        self.port: str = msg["port"]
+        self.description: str = msg["description"]
+        self.baud: int = msg["baud"]
+        self.devices: dict[str, str] = msg["devices"]
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def _message(self, timeout: float) -> dict | None:
+        r, _, _ = select.select([self.proc.stdout], [], [], timeout)
+        if not r:
+            self.proc.kill()
+            raise TransportError(f"the bus process did not start within {timeout:.0f} s")
+        line = self.proc.stdout.readline()
+        return json.loads(line) if line.strip() else None
+
+    def serve(self, seam_path: str | os.PathLike, slots: list[int], hub: int | None,
+              capture: str | os.PathLike | None, capture_started: float) -> None:
+        """Start serving: seam slot k is the servo ``slots[k]``."""
+        self.proc.stdin.write(json.dumps({"serve": {
+            "seam": str(seam_path), "slots": list(slots), "hub": hub,
+            "capture": None if capture is None else str(capture),
+            "capture_started": capture_started}}) + "\n")
+        self.proc.stdin.flush()
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, timeout: float = 5.0) -> dict[str, Any]:
+        """Stop serving and return the child's final stats ({} if it had none)."""
+        if self.proc.poll() is None:
+            try:
+                self.proc.stdin.write(json.dumps({"stop": True}) + "\n")
+                self.proc.stdin.flush()
+            except (BrokenPipeError, ValueError):
+                pass
+        try:
+            out, _ = self.proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, _ = self.proc.communicate()
+        except ValueError:                      # already communicated
+            out = ""
+        for line in (out or "").splitlines():
+            if line.strip().startswith("{"):
+                msg = json.loads(line)
+                if "stats" in msg:
+                    self.stats = msg["stats"]
+                elif "error" in msg:
+                    self.stats = {"error": msg["error"]}
+        return self.stats
+
+
+if __name__ == "__main__":
+    sys.exit(child_main())
