@@ -112,7 +112,7 @@ class BusEngine:
     def _route(self, line_baud: int | None):
         """(hearing devices, by ID, by Secondary ID) for this line speed, cached until an
         ID, Baud Rate or Secondary ID register changes."""
-        key = b"".join(d.table.mem[7:13] for d in self._devices)
+        key = b"".join([d.table.mem[7:13] for d in self._devices])
         if key != self._route_key:
             self._routes.clear()
             self._route_key = key

@@ -93,13 +93,16 @@ class ReplyScheduler:
 
     def schedule(self, replies: Iterable[ReplyLike], request_end: float) -> None:
         """Queue the replies to one request that ended (on the wire) at ``request_end``."""
+        if self.mode == "fast":
+            # all due at once: one piece for the lot (a sync read's 24 replies were 24)
+            data = b"".join([bytes(reply.data) for reply in replies])
+            if data:
+                self._pieces.append(Piece(request_end, data))
+            return
         prev_end = None
         for reply in replies:
             data = bytes(reply.data)
             if not data:
-                continue
-            if self.mode == "fast":
-                self._pieces.append(Piece(request_end, data))
                 continue
             after = prev_end if (reply.follows_previous and prev_end is not None) else request_end
             start = max(after + reply.return_delay, self._tx_free)

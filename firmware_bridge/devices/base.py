@@ -126,10 +126,14 @@ class Device:
 
     def read(self, address: int, length: int) -> tuple[int, bytes]:
         """READ: (error number, data)."""
-        if length <= 0 or address + length > self.spec.size:
+        end = address + length
+        if length <= 0 or end > self.spec.size:
             return ErrorCode.ACCESS, b""
         self._before_read(address, length)
-        return self.table.read(address, length)
+        t = self.table
+        if end <= t.indirect_start:          # no Indirect Data: the bytes as they are
+            return 0, bytes(t.mem[address:end])
+        return t.read(address, length)
 
     def write(self, address: int, data: bytes, via_secondary: bool = False) -> int:
         """WRITE: validate the whole packet, then apply it; returns the error number."""
@@ -216,7 +220,13 @@ class Device:
             self.on_eeprom_change(self)
 
     def _before_read(self, address: int, length: int) -> None:
-        self._update_tick()
+        # Realtime Tick is refreshed when a read can see it, like a measured register: a
+        # read that ends below Indirect Data and misses its bytes leaves it alone.
+        slot = self._tick_slot
+        if slot is not None:
+            end = address + length
+            if end > self.table.indirect_start or (address < slot[1] and end > slot[0]):
+                self._update_tick()
 
     def _refresh_hardware_error(self) -> None:
         pass
