@@ -82,6 +82,7 @@ class RunConfig:
     mocap: bool = True                 # emulated OptiTrack: mocap.csv (Motive CSV) at mocap_rate
     mocap_rate: float | None = None    # Hz; None: the rig's (120 Hz, Motive's default)
     mocap_noise_px: float | None = None
+    mocap_image_rate: float | None = None  # Hz: the image path in the loop too (live_image)
     mavlink: str | None = None         # e.g. "udpout:127.0.0.1:14550": stream the head pose
     progress: bool = True
     wait_for_firmware: bool = True     # False for `merbench serve` (no child process)
@@ -160,6 +161,15 @@ class Run:
                                        self.rd.path, rate_hz=cfg.mocap_rate,
                                        noise_px=cfg.mocap_noise_px, mavlink=cfg.mavlink,
                                        seed=cfg.seed)
+        self.live_image = None
+        if cfg.mocap_image_rate:
+            if self.mocap is None:
+                raise MerbenchError("--mocap-image-rate needs mocap (drop --no-mocap)")
+            from .mocap.live_image import LiveImagePath
+            from .mocap.recorder import RIG_NAME
+
+            self.live_image = LiveImagePath(cfg.robot, cfg.terrain, self.rd.file(RIG_NAME),
+                                            self.rd.path, cfg.mocap_image_rate, seed=cfg.seed)
         # The bus (its own process) meets the world in the seam: slot k is joint k.
         self.seam = SharedSeam.create(len(self.world.joint_names))
         self.world.attach_seam(self.seam)
@@ -196,6 +206,8 @@ class Run:
                               *(f"{v:.6f}" for v in quat), *(f"{v:.6f}" for v in q)])
             self._head_t.append(t)
             self._head_xy.append((pos[0], pos[1]))
+            if self.live_image is not None:
+                self.live_image.maybe_offer(t, pos, quat, q)
         if t + 1e-9 >= self._next_servo:
             self._next_servo += 1 / SERVO_LOG_RATE_HZ
             goal, present, vel, cur = w.servo_table()
@@ -455,6 +467,11 @@ class Run:
                 summary["mocap"] = self.mocap.close()
             except Exception as e:  # the mocap failing must not lose the run
                 summary["mocap"] = {"error": str(e)}
+        if getattr(self, "live_image", None) is not None:
+            try:
+                summary["mocap_image"] = self.live_image.close()
+            except Exception as e:  # nor the image path
+                summary["mocap_image"] = {"error": str(e)}
         interrupted = self._stop_reason in ("interrupted", "error")
         self.rd.close(summary, interrupted=interrupted)
         try:

@@ -37,6 +37,10 @@ def _add_world_args(p: argparse.ArgumentParser) -> None:
                    help="mocap frame rate (default 120 Hz, Motive's default; up to 240)")
     p.add_argument("--mocap-noise", type=float, default=None, metavar="PX",
                    help="mocap centroid noise, pixels (default: the rig's)")
+    p.add_argument("--mocap-image-rate", type=float, default=None, metavar="HZ",
+                   help="also run the image path (render, detect, triangulate) in the loop at "
+                        "this rate, in a low-priority process: mocap_image.csv and "
+                        "mocap_overhead.mp4; frames it cannot keep up with are dropped")
     p.add_argument("--mavlink", default=None, metavar="URL",
                    help="stream the head pose as ATT_POS_MOCAP, e.g. udpout:127.0.0.1:14550")
     p.add_argument("--rt-priority", type=int, default=0, metavar="N",
@@ -87,7 +91,8 @@ def _config(args, **kw):
         transport=transport_url(args.link, args.tcp), runs_root=Path(args.runs),
         run_dir=Path(args.out) if args.out else None, physics_rate=args.physics_rate,
         friction=args.friction, progress=not args.quiet, mocap=not args.no_mocap,
-        rt_priority=args.rt_priority, mocap_rate=args.mocap_rate, mocap_noise_px=args.mocap_noise, mavlink=args.mavlink, **kw)
+        rt_priority=args.rt_priority, mocap_rate=args.mocap_rate, mocap_noise_px=args.mocap_noise,
+        mocap_image_rate=args.mocap_image_rate, mavlink=args.mavlink, **kw)
 
 
 def _print_summary(res) -> None:
@@ -113,6 +118,14 @@ def _print_summary(res) -> None:
         lines.append(f"mocap           {m['frames']} frames, markers seen {100 * m['visibility_mean']:.1f} %"
                      f" of frames, error {1e3 * (m['error_rms_m'] or 0):.2f} mm RMS"
                      f" / {1e3 * (m['error_p95_m'] or 0):.2f} mm p95")
+    mi = s.get("mocap_image")
+    if mi:
+        if "error_rms_m" in mi:
+            lines.append(f"image path      {mi['frames']} frames ({mi['dropped']} dropped), "
+                         f"markers seen {100 * mi['visibility_mean']:.1f} %, error "
+                         f"{1e3 * (mi['error_rms_m'] or 0):.2f} mm RMS")
+        else:
+            lines.append(f"image path      {mi.get('error', 'failed')}")
     if s["fell_behind_realtime"]:
         lines.append("WARNING: the bench fell behind real time; see events.jsonl (overrun)")
     print("\n".join(lines))

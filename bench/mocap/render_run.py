@@ -14,15 +14,10 @@ import numpy as np
 
 from firmware_bridge.errors import MerbenchError
 
-from .image_path import ImagePath, draw_detections, open_video
-from .markers import MarkerSet
-from .motive_csv import MotiveCsvWriter
-from .recorder import RIG_NAME, ErrorStats
-from .replay import HEAD_COLUMNS, ReplayScene, meta_name, read_meta, read_truth
+from .image_recorder import ImageRecorder
+from .recorder import RIG_NAME
+from .replay import HEAD_COLUMNS, meta_name, read_meta, read_truth
 from .rig import Rig, load_rig, rig_for_terrain
-
-CSV_NAME = "mocap_image.csv"
-VIDEO_NAME = "mocap_overhead.mp4"
 
 
 def run_rig(run_dir: Path, field, rig_path: str | Path | None) -> Rig:
@@ -54,7 +49,7 @@ def render_run(run_dir: str | Path, rig_path: str | Path | None = None,
     Returns:
         A summary: frames, visibility, error vs truth (RMS, p95, m), output files.
     """
-    from bench.robot import load_robot, urdf_file
+    from bench.robot import load_robot
     from bench.terrain import load_terrain
 
     run_dir = Path(run_dir)
@@ -79,30 +74,14 @@ def render_run(run_dir: str | Path, rig_path: str | Path | None = None,
     rows = rows[::max(1, every)]
     if max_frames is not None:
         rows = rows[:max_frames]
-    scene = ReplayScene(urdf_file(spec), joints, field)
+    rec = ImageRecorder(spec, field, rig, run_dir, fps=rig.rate_hz / max(1, every),
+                        camera=camera, seed=seed)
     try:
-        markers = MarkerSet.from_spec(spec.markers, scene.link_names)
-        path = ImagePath(scene.client, rig, markers, np.random.default_rng(seed))
-        cam = rig.cameras[camera]
-        fps = rig.rate_hz / max(1, every)
-        writer, video = open_video(run_dir / VIDEO_NAME, fps, (cam.width, cam.height))
-        stats = ErrorStats(markers.names)
-        with MotiveCsvWriter(run_dir / CSV_NAME, markers.names, fps,
-                             rigid_body=markers.rigid_body_name if len(markers.rigid_body)
-                             else None) as out:
-            for k, row in enumerate(rows):
-                scene.set_pose(row[head_idx[:3]], row[head_idx[3:]], row[joint_idx])
-                truth = markers.world_positions(*scene.link_poses())
-                frame, images = path.capture(truth, float(row[t_idx]), keep_images=True)
-                out.write_frame(frame.time, frame.positions, frame.rigid_body)
-                stats.add(frame.positions, truth)
-                writer.write(draw_detections(images[camera].rgb, images[camera]))
-                if progress is not None:
-                    progress(k + 1, len(rows))
-        writer.release()
+        for k, row in enumerate(rows):
+            rec.frame(float(row[t_idx]), row[head_idx[:3]], row[head_idx[3:]], row[joint_idx])
+            if progress is not None:
+                progress(k + 1, len(rows))
     finally:
-        scene.close()
-    summary = stats.summary()
-    summary.update(csv=CSV_NAME, video=Path(video).name, size=list(size),
-                   camera=rig.cameras[camera].name)
+        summary = rec.close()
+    summary.update(size=list(size))
     return summary

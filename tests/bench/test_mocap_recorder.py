@@ -131,3 +131,41 @@ def test_recorder_on_the_world(tmp_path):
     # the robot stands in the open on rg032: every marker tracked, sub-mm error
     assert summary["visibility_mean"] > 0.9
     assert summary["error_rms_m"] < 1e-3 and summary["rigid_body_tracked"] == 1.0
+
+
+def test_live_image_path_renders_offered_poses_and_drops_when_busy(tmp_path):
+    import time
+
+    from bench.mocap.live_image import LiveImagePath
+    from bench.mocap.rig import rig_to_toml
+
+    (tmp_path / "rig.toml").write_text(rig_to_toml(rig_for_terrain(load_terrain("flat"))))
+    live = LiveImagePath("mer_n6_point", "flat", tmp_path / "rig.toml", tmp_path, rate_hz=10,
+                         size=(320, 256))
+    head, q, joints = pose_at(0)
+    assert live.maybe_offer(0.0, head, q, joints)           # due, and the child is free
+    assert not live.maybe_offer(0.05, head, q, joints)      # not due at 10 Hz
+    assert not live.maybe_offer(0.1, head, q, joints)       # due, but still rendering
+    assert live.dropped == 1
+    deadline = time.monotonic() + 60
+    sent = 1
+    t = 0.2
+    while sent < 3 and time.monotonic() < deadline:         # offer until two more are taken
+        sent += live.maybe_offer(t, head, q, joints)
+        t += 0.1
+        time.sleep(0.02)
+    summary = live.close()
+    assert summary["offered"] == sent == 3 and summary["frames"] == 3
+    assert summary["dropped"] == live.dropped >= 1
+    assert summary["error_rms_m"] < 4e-3
+    take = read_motive_csv(tmp_path / "mocap_image.csv")
+    assert len(take.frames) == 3
+    assert (tmp_path / summary["video"]).stat().st_size > 0
+
+
+def test_live_image_rate_is_checked(tmp_path):
+    from firmware_bridge.errors import MerbenchError
+    from bench.mocap.live_image import LiveImagePath
+
+    with pytest.raises(MerbenchError, match="mocap-image-rate"):
+        LiveImagePath("mer_n6_point", "flat", tmp_path / "rig.toml", tmp_path, rate_hz=0)
