@@ -7,7 +7,8 @@ run's summary and the firmware's own report:
 - the physics steps' lateness (median, p99, max) and the overrun fraction (steps
   started more than 2 ms late);
 - the firmware's achieved control rate against the requested one;
-- CPU use of the bench and of the firmware (fraction of one core).
+- CPU use of the bench (world) process, the bus process and the firmware (fraction of
+  one core).
 
 Target (issue 4): zero overruns over 2 ms, achieved rate within 2 % of requested.
 
@@ -61,7 +62,8 @@ def main() -> int:
         ("step lateness p50 / p99 / max", f"{late['p50']:.3f} / {late['p99']:.3f} / {late['max']:.2f} ms"),
         ("steps late > 1 ms", f"{late['over_1ms']} ({100 * late['over_1ms'] / late['steps']:.3f} %)"),
         ("overruns (late > 2 ms)", f"{s['overruns']} ({100 * s['overruns'] / late['steps']:.3f} %)"),
-        ("bench CPU", f"{cpu['bench_s']:.1f} s ({100 * cpu['bench_fraction']:.0f} % of a core)"),
+        ("bench (world) CPU", f"{cpu['bench_s']:.1f} s ({100 * cpu['bench_fraction']:.0f} % of a core)"),
+        ("bus process CPU", f"{cpu.get('bus_s', 0):.1f} s ({100 * (cpu.get('bus_fraction') or 0):.0f} % of a core)"),
         ("firmware CPU", f"{cpu['firmware_s']:.1f} s ({100 * cpu['firmware_fraction']:.0f} % of a core)"),
         ("bus errors", f"{s['bus']['errors']}"),
         ("bench scheduling", s.get("scheduler") or "?"),
