@@ -14,8 +14,23 @@ compared with the ideal wire time of the same transaction at the bus baud (reque
 replies at 10 bits a byte, Return Delay Time 0). Prints a table. Targets (issue 3):
 fast p99 < 0.5 ms while physics runs; wire within 10 % of ideal.
 
+The loop wakes ``Bus.wake_lead`` before a reply is due (``Bus.next_wakeup()``) and
+serves the bus until it is written, since a ``select()`` timeout wakes late
+(``--wake-lead-us 0``: wake at the due time, as before).
+
+First it measures the **pty floor**: the same SDK client against a bare server in this
+process that answers each request with canned status bytes (``select``, ``read``, one
+``write``; no engine, no scheduling). That round trip (kernel pty hand-offs both ways,
+wake-ups, the SDK's own Python) is in every measured latency and no bus could remove
+it. A second, paced floor (``floor-w``) writes each canned status when its last byte
+would arrive on an ideal wire, counted from when the request was read (as the bus
+counts; sleeping, then busy-waiting the last ``DEFAULT_WAKE_LEAD``): the best a
+wire-timed bus on this pty could do. Its
+p50 is "ideal + floor", and the wire rows give ``p50/(ideal+floor)`` against it next
+to the plain ``p50/ideal``.
+
 Usage: python benchmarks/bus_latency.py [--n 2000] [--physics-hz 500] [--baud 1000000]
-       [--only fast|wire] [--timer-slack-ns 1000]
+       [--only fast|wire] [--timer-slack-ns 1000] [--wake-lead-us 100] [--no-floor]
 """
 
 from __future__ import annotations
@@ -109,7 +124,82 @@ class Physics:
         self.steps += 1
 
 
-def serve(timing: str, physics_hz: float | None, n_iter: int, baud: int) -> tuple[dict, dict]:
+def _run_client(path: str, n_iter: int, baud: int):
+    out_file = tempfile.NamedTemporaryFile(suffix=".json", delete=False)
+    out_file.close()
+    child = subprocess.Popen([sys.executable, __file__, "--client", path,
+                              "--n", str(n_iter), "--baud", str(baud), "--out", out_file.name])
+    return child, out_file.name
+
+
+def _client_result(child, out_name: str) -> dict:
+    if child.returncode != 0:
+        raise SystemExit(f"the SDK client failed (exit {child.returncode})")
+    result = json.loads(Path(out_name).read_text())
+    os.unlink(out_name)
+    return result
+
+
+def floor(n_iter: int, baud: int, paced: bool = False) -> dict:
+    """The pty floor: the SDK client against canned replies (see the module docstring).
+
+    ``paced``: each canned status is written when its last byte would arrive on an ideal
+    wire (counted from when the request was read, as the bus counts), the server
+    busy-waiting for it: the best a bus on this pty could do in wire timing.
+    """
+    import tty
+
+    from firmware_bridge.bus import DEFAULT_WAKE_LEAD
+    from firmware_bridge.protocol import Instruction, encode_instruction, encode_status
+
+    canned = {}
+    for case, n in CASES:
+        address = PRESENT_POSITION.to_bytes(2, "little") + (4).to_bytes(2, "little")
+        if n == 1:
+            canned[encode_instruction(1, Instruction.READ, address)] = [encode_status(1, 0, bytes(4))]
+        else:
+            canned[encode_instruction(0xFE, Instruction.SYNC_READ, address + bytes(range(1, n + 1)))] = \
+                [encode_status(i, 0, bytes(4)) for i in range(1, n + 1)]
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    child, out_name = _run_client(os.ttyname(slave), n_iter, baud)
+    buf = b""
+    try:
+        while child.poll() is None:
+            if not select.select([master], [], [], 0.05)[0]:
+                continue
+            now = time.monotonic()
+            try:
+                buf += os.read(master, 65536)
+            except BlockingIOError:
+                continue
+            replies = canned.get(buf)
+            if replies is not None and not paced:
+                os.write(master, b"".join(replies))
+                buf = b""
+            elif replies is not None:
+                sent = len(buf)
+                for reply in replies:
+                    sent += len(reply)
+                    due = now + sent * 10 / baud
+                    wait = due - DEFAULT_WAKE_LEAD - time.monotonic()
+                    if wait > 0:                    # sleep, then spin the last stretch
+                        select.select([], [], [], wait)
+                    while time.monotonic() < due:
+                        pass
+                    os.write(master, reply)
+                buf = b""
+            elif len(buf) > 64:
+                buf = b""
+    finally:
+        os.close(master)
+        os.close(slave)
+    return _client_result(child, out_name)
+
+
+def serve(timing: str, physics_hz: float | None, n_iter: int, baud: int,
+          wake_lead: float | None = None) -> tuple[dict, dict]:
     from firmware_bridge.bus import Bus
     from firmware_bridge.bus_spec import BusSpec
     from firmware_bridge.devices import build_devices
@@ -122,10 +212,9 @@ def serve(timing: str, physics_hz: float | None, n_iter: int, baud: int) -> tupl
     physics = Physics(physics_hz) if physics_hz else None
     stats = {"overruns": 0, "late": []}
     with Bus(PtyTransport(), engine, timing=timing, baud=baud) as bus:
-        out_file = tempfile.NamedTemporaryFile(suffix=".json", delete=False)
-        out_file.close()
-        child = subprocess.Popen([sys.executable, __file__, "--client", bus.transport.slave_path,
-                                  "--n", str(n_iter), "--baud", str(baud), "--out", out_file.name])
+        if wake_lead is not None:
+            bus.wake_lead = wake_lead
+        child, out_name = _run_client(bus.transport.slave_path, n_iter, baud)
         fds = [bus.fileno()]
         next_step = time.monotonic()
         next_poll = 0.0
@@ -136,9 +225,9 @@ def serve(timing: str, physics_hz: float | None, n_iter: int, baud: int) -> tupl
                     break
                 next_poll = now + 0.1
             deadline = next_step if physics else now + 0.05
-            due = bus.next_deadline()
-            if due is not None:
-                deadline = min(deadline, due)
+            wake = bus.next_wakeup()
+            if wake is not None:
+                deadline = min(deadline, wake)
             select.select(fds, [], [], max(deadline - now, 0.0))
             now = time.monotonic()
             due = bus.next_deadline()
@@ -151,10 +240,7 @@ def serve(timing: str, physics_hz: float | None, n_iter: int, baud: int) -> tupl
                 if time.monotonic() > next_step:
                     stats["overruns"] += 1
                     next_step = time.monotonic()
-        if child.returncode != 0:
-            raise SystemExit(f"the SDK client failed (exit {child.returncode})")
-        result = json.loads(Path(out_file.name).read_text())
-        os.unlink(out_file.name)
+        result = _client_result(child, out_name)
     if physics:
         stats["mean_step_ms"] = 1e3 * physics.step_time / max(physics.steps, 1)
         stats["steps"] = physics.steps
@@ -172,6 +258,10 @@ def main() -> None:
     ap.add_argument("--out", help=argparse.SUPPRESS)
     ap.add_argument("--timer-slack-ns", type=int, default=1000,
                     help="the bus process's timer slack (Linux; 0 leaves the 50 us default)")
+    ap.add_argument("--wake-lead-us", type=float, default=None,
+                    help="wake this long before a reply is due (default: the Bus's, "
+                         "firmware_bridge.bus.DEFAULT_WAKE_LEAD; 0: at the due time)")
+    ap.add_argument("--no-floor", action="store_true", help="skip the bare-pty floor run")
     args = ap.parse_args()
     if args.timer_slack_ns and not args.client:
         from firmware_bridge.timing import set_timer_slack
@@ -185,18 +275,35 @@ def main() -> None:
             if args.only in (None, t)]
     print(f"bus latency, dynamixel-sdk client over a pty, {args.n} transactions a case, "
           f"{args.baud} bit/s, physics {args.physics_hz:g} Hz (default MER)")
+    wake_lead = None if args.wake_lead_us is None else args.wake_lead_us * 1e-6
+    from firmware_bridge.bus import DEFAULT_WAKE_LEAD
+
+    print(f"wake lead {1e6 * (DEFAULT_WAKE_LEAD if wake_lead is None else wake_lead):g} us; "
+          f"floor: canned replies at once; floor-w: canned replies at ideal wire times; "
+          f"p50/(ideal+floor): wire p50 over floor-w p50")
     print(f"{'timing':6} {'physics':8} {'case':14} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} "
-          f"{'tx/s':>7} {'ideal ms':>9} {'p50/ideal':>9} {'fails':>5}")
+          f"{'tx/s':>7} {'ideal ms':>9} {'p50/ideal':>9} {'p50/(ideal+floor)':>17} {'fails':>5}")
+    floor_p50: dict[str, float] = {}
+    if not args.no_floor:
+        runs[:0] = [("floor", None)] + ([("floor-w", None)] if args.only != "fast" else [])
     for timing, hz in runs:
-        result, stats = serve(timing, hz, args.n, args.baud)
+        if timing.startswith("floor"):
+            result, stats = floor(args.n, args.baud, paced=timing == "floor-w"), {}
+        else:
+            result, stats = serve(timing, hz, args.n, args.baud, wake_lead)
         for case, n in CASES:
             r = result[case]
             lat = np.array(r["lat"]) * 1e3
             p50, p99, mx = np.percentile(lat, 50), np.percentile(lat, 99), lat.max()
             ideal = ideal_wire_time(case, n, args.baud) * 1e3
-            ratio = f"{p50 / ideal:9.2f}" if timing == "wire" else f"{'-':>9}"
+            if timing == "floor-w":
+                floor_p50[case] = p50              # = ideal + the pty floor
+            ratio = f"{p50 / ideal:9.2f}" if timing in ("wire", "floor-w") else f"{'-':>9}"
+            ratio_floor = (f"{p50 / floor_p50[case]:17.2f}"
+                           if timing == "wire" and case in floor_p50 else f"{'-':>17}")
             print(f"{timing:6} {('%g Hz' % hz) if hz else 'none':8} {case:14} {p50:8.3f} {p99:8.3f} "
-                  f"{mx:8.3f} {len(lat) / r['wall']:7.0f} {ideal:9.3f} {ratio} {r['fails']:5d}")
+                  f"{mx:8.3f} {len(lat) / r['wall']:7.0f} {ideal:9.3f} {ratio} {ratio_floor} "
+                  f"{r['fails']:5d}")
         if timing == "wire" and stats["late"]:
             late = np.array(stats["late"]) * 1e3
             print(f"       bus writes after their due time: p50 {np.percentile(late, 50):.3f} ms, "

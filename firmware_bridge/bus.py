@@ -5,11 +5,19 @@ engine (which answers with replies), schedule the replies (``timing``), write th
 that are due, and record both directions in the capture. It never blocks, so it fits in
 any ``select()`` loop (issue 4's run loop)::
 
-    timeout = min(physics_deadline, bus.next_deadline() or inf) - time.monotonic()
+    timeout = min(physics_deadline, bus.next_wakeup() or inf) - time.monotonic()
     select.select([bus], [], [], max(timeout, 0))
     bus.service(time.monotonic())
 
 ``serve_forever()`` is that loop with no physics, for ``merbench bus serve``.
+
+``next_wakeup()`` is ``next_deadline()`` less ``wake_lead``: a ``select()`` timeout
+wakes the thread some tens of microseconds late (measured here: p50 ~40 us with a
+1 us timer slack, docs/bus.md "Performance"), so a loop that waits for the due time
+itself writes every wire-timed reply that late. Waking ``wake_lead`` early and calling
+``service()`` until the reply is written (``select()`` with a timeout of 0 meanwhile)
+spends at most ``wake_lead`` of CPU a reply and puts it on time; ``service()`` still
+never writes a byte before it is due.
 """
 
 from __future__ import annotations
@@ -24,6 +32,9 @@ from .timing import ReplyScheduler
 from .transports.base import Transport
 
 DEFAULT_BAUD = 1_000_000
+# How early a loop wakes for a wire-timed reply (s): about the p90 of select()'s
+# late wake-up on the 2-core VM the benchmarks ran on (docs/bus.md, "Performance").
+DEFAULT_WAKE_LEAD = 100e-6
 
 
 class Engine(Protocol):
@@ -48,12 +59,15 @@ class Bus:
             whatever baud the client set.
         capture: where to record the traffic, or None.
         clock: monotonic seconds; stamps the device-side capture events.
+        wake_lead: how long before a reply is due ``next_wakeup()`` asks the loop to
+            wake, s (0: at the due time).
     """
 
     def __init__(self, transport: Transport, engine: Engine, *, timing: str = "wire",
                  baud: int = DEFAULT_BAUD, ignore_baud: bool = False,
                  capture: CaptureWriter | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic,
+                 wake_lead: float = DEFAULT_WAKE_LEAD):
         self.transport = transport
         self.engine = engine
         self._device_baud = baud
@@ -65,6 +79,7 @@ class Bus:
         self.replies = 0           # replies the engine produced
         self.tick_interval = 0.005  # s between idle engine ticks (Bus Watchdog)
         self._last_tick = -float("inf")
+        self.wake_lead = wake_lead
 
     @property
     def timing(self) -> str:
@@ -82,6 +97,12 @@ class Bus:
     def next_deadline(self) -> float | None:
         """Monotonic time when the next pending reply byte is due, or None."""
         return self.scheduler.next_due()
+
+    def next_wakeup(self) -> float | None:
+        """Monotonic time to wake and call ``service()`` for the next reply, or None:
+        ``wake_lead`` before it is due (see the module docstring)."""
+        due = self.scheduler.next_due()
+        return None if due is None else due - self.wake_lead
 
     def service(self, now: float) -> None:
         """One non-blocking cycle at monotonic time ``now`` (see the module docstring)."""
@@ -123,7 +144,7 @@ class Bus:
         fds = [self.fileno()]
         while stop is None or not stop.is_set():
             now = time.monotonic()
-            due = self.next_deadline()
+            due = self.next_wakeup()
             wait = idle if due is None else min(idle, max(due - now, 0.0))
             select.select(fds, [], [], wait)      # µs resolution (poll/epoll: ms)
             self.service(time.monotonic())

@@ -91,6 +91,31 @@ def test_wire_timing_holds_the_reply_until_its_last_byte_is_due(pty):
     assert bus.next_deadline() is None
 
 
+def test_next_wakeup_is_wake_lead_early_and_service_still_never_writes_early(pty):
+    t, ser = pty
+    engine = ScriptedEngine([Reply(1, b"R" * 15, 0.0, False)])
+    bus = Bus(t, engine, timing="wire", wake_lead=300e-6)
+    assert bus.next_wakeup() is None
+    ser.write(b"Q" * 14)
+    wait_readable(bus)
+    now = time.monotonic()
+    bus.service(now)
+    due = bus.next_deadline()
+    assert bus.next_wakeup() == due - 300e-6
+    for early in (bus.next_wakeup(), due - 1e-6):    # woken early: serving writes nothing
+        bus.service(early)
+        assert ser.read(15) == b""
+        assert bus.next_deadline() == due
+    bus.service(due)
+    assert client_read(ser, 15) == b"R" * 15
+    assert bus.next_wakeup() is None
+    bus.wake_lead = 0.0                               # no lead: wake at the due time
+    ser.write(b"Q" * 14)
+    wait_readable(bus)
+    bus.service(time.monotonic())
+    assert bus.next_wakeup() == bus.next_deadline()
+
+
 def test_wire_timing_runs_at_the_baud_the_client_set(pty):
     t, ser = pty
     ser.baudrate = 57600
