@@ -271,13 +271,11 @@ class ControlTable:
             for k in range(b.count):
                 self._indirect_data[b.data + k] = (b, b.address + 2 * k)
         self._ind_lo = min((b.data for b in spec.indirect), default=1 << 30)
+        #: Lowest Indirect Data address: accesses ending below it map 1:1 (a plain
+        #: attribute, not a property: every bus read looks at it, some twice).
+        self.indirect_start = self._ind_lo
         # name -> (start, end, signed): get/set sit on the hot path of every packet
         self._slots = {it.name: (it.address, it.end, it.signed) for it in spec.items}
-
-    @property
-    def indirect_start(self) -> int:
-        """Lowest Indirect Data address: accesses ending below it map 1:1."""
-        return self._ind_lo
 
     # -- typed access (no checks: the device's own firmware) ------------------------------
     def get(self, name: str) -> int:

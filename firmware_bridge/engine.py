@@ -260,12 +260,11 @@ class BusEngine:
         # would on a real bus.
         segments, first, total = [], None, 0
         for dev_id, address, length in reqs:
-            answering = [d for d in by_id.get(dev_id, ())[:1]
-                         if d.status_return_level and d.spec.fast_read]
-            if not answering:
+            devs = by_id.get(dev_id)
+            d = devs[0] if devs else None        # the first device of that ID, if it answers
+            if d is None or not d.status_return_level or not d.spec.fast_read:
                 total += length + 4
                 continue
-            d = answering[0]
             err, data = d.read(address, length)
             if d.hardware_error():
                 err |= ALERT_BIT

@@ -137,7 +137,9 @@ def encode_status(id: int, error: int, params: bytes = b"") -> bytes:
         if len(_STATUS_HEADS) < _STATUS_HEADS_MAX:
             _STATUS_HEADS[key] = head
     raw, crc = head
-    crc = crc16(params, crc)
+    table = _CRC_TABLE                  # crc16() inlined: a reply's data is a few bytes
+    for b in params:
+        crc = ((crc << 8) ^ table[((crc >> 8) ^ b) & 0xFF]) & 0xFFFF
     return b"".join((raw, params, bytes((crc & 0xFF, crc >> 8))))
 
 
@@ -159,11 +161,17 @@ def encode_fast_status(segments: list[tuple[int, int, bytes]],
     length = 1 + total
     out = bytearray(HEADER + bytes((BROADCAST_ID, length & 0xFF, length >> 8, STATUS)))
     crc = crc16(out)
+    table = _CRC_TABLE                  # crc16() inlined: it runs per device
     for error, dev_id, data in segments:
         seg = bytes((error & 0xFF, dev_id)) + bytes(data)
-        crc = crc16(seg, crc)
-        out += seg + bytes((crc & 0xFF, crc >> 8))
-        crc = crc16(out[-2:], crc)
+        for b in seg:
+            crc = ((crc << 8) ^ table[((crc >> 8) ^ b) & 0xFF]) & 0xFFFF
+        lo, hi = crc & 0xFF, crc >> 8
+        out += seg
+        out.append(lo)
+        out.append(hi)
+        crc = ((crc << 8) ^ table[((crc >> 8) ^ lo) & 0xFF]) & 0xFFFF
+        crc = ((crc << 8) ^ table[((crc >> 8) ^ hi) & 0xFF]) & 0xFFFF
     return bytes(out)
 
 
