@@ -278,3 +278,37 @@ def test_reads_convert_only_what_they_touch_yet_every_read_sees_the_current_stat
     states.append(ServoState(present_position=2.0, present_velocity=-0.5, temperature=31.0))
     assert read(vel) == pytest.approx(-0.5, abs=0.03)
     assert read(pos) == pytest.approx(2.0, abs=2e-3)
+
+
+@pytest.mark.parametrize("model", ["XL430-W250-T", "XC330-M288-T", "XM430-W350-T", "XL330-M288-T"])
+def test_plain_reads_match_the_same_bytes_read_through_indirect_data(model):
+    # A read that ends below Indirect Data takes the fast path (a slice; only the
+    # measured items and Realtime Tick it covers are refreshed, with a per-range cache
+    # of which items that is). The same bytes read through Indirect Data take the
+    # general path (address resolution, a full refresh). Both must agree, across state
+    # changes and in either order.
+    import random
+
+    rng = random.Random(5)
+    clock = Clock()
+    spec = load_table(model)
+    state = [ServoState()]
+    d = ServoDevice(spec, clock, state_source=lambda: state[0])
+    for _ in range(400):
+        clock.t += rng.random() * 0.01
+        if rng.random() < 0.4:
+            state[0] = ServoState(present_position=rng.uniform(-9, 9), present_velocity=rng.uniform(-9, 9),
+                                  present_current=rng.uniform(-2, 2), present_pwm=rng.uniform(-1, 1),
+                                  moving=rng.random() < 0.5, input_voltage=rng.uniform(5, 14),
+                                  temperature=rng.uniform(0, 80), position_trajectory=rng.uniform(-9, 9),
+                                  velocity_trajectory=rng.uniform(-9, 9))
+        block = spec.indirect[0]
+        length = min(rng.choice([1, 2, 4, 8, 10, 28]), block.count)
+        address = rng.choice([64, 65, 70, 120, 122, 124, 126, 128, 132, 136, 140, 144, 146])
+        address = min(address, block.data - length)
+        for k in range(length):                                   # Indirect Data k -> address + k
+            assert d.write(block.address + 2 * k, le(address + k, 2)) == 0
+        first_plain = rng.random() < 0.5
+        reads = [(address, length), (block.data, length)]
+        got = [d.read(*r) for r in (reads if first_plain else reads[::-1])]
+        assert got[0] == got[1] and got[0][0] == 0
