@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from firmware_bridge.errors import MerbenchError
 
@@ -175,6 +176,7 @@ class Run:
         self.world.attach_seam(self.seam)
         self.bus.serve(self.seam.path, list(self.world.servo_ids), self.robot.hub_id,
                        self.rd.file("bus_capture.jsonl"), capture_started=time.monotonic())
+        self.seam.unlink()
         self.port = self.bus.port
 
     # -- logs ---------------------------------------------------------------------
@@ -272,6 +274,10 @@ class Run:
             # (measured: a 114 ms stall inside a long-lived test process).
             gc.collect()
             gc.freeze()
+            # One BLAS thread: the mocap's small linear algebra gains nothing from a
+            # second, and OpenBLAS workers spin after each call on the core the firmware
+            # and the bus need (measured: 6916 overruns in 20 s with two, 494 with one).
+            self._blas = threadpool_limits(limits=1, user_api="blas")
             self._wall0 = time.monotonic()
             self.pacer.start(self._wall0)
             self._loop(self._run_checks)
@@ -287,6 +293,8 @@ class Run:
                 summary = self._finish()
             finally:
                 gc.unfreeze()
+                if getattr(self, "_blas", None) is not None:
+                    self._blas.restore_original_limits()
                 for s, h in old.items():
                     signal.signal(s, h)
         code = 130 if interrupted else 0

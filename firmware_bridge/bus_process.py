@@ -9,7 +9,9 @@ step and a request never delays one (docs/realtime.md). The child runs
    exits 2 (a busy port, a bad spec): the parent fails before it writes anything.
 2. It waits for one line on stdin, ``{"serve": {"seam": PATH, "slots": [ID, ...],
    "hub": ID, "capture": PATH or null, "capture_started": MONOTONIC_S}}``: slot k of the
-   seam is the servo with ID ``slots[k]``.
+   seam is the servo with ID ``slots[k]``. Once it has mapped the seam it prints
+   ``{"serving": true}`` (the parent then unlinks the file: nothing is left behind,
+   even after a kill -9).
 3. It serves until stdin closes or reads ``{"stop": true}`` (SIGINT is ignored: on
    Ctrl-C the parent still needs the bus while the firmware shuts down; SIGTERM ends
    it too), then prints ``{"stats": {...}}`` and exits 0.
@@ -136,6 +138,7 @@ def child_main(argv: list[str] | None = None) -> int:
     hub = by_id.get(serve.get("hub"))
     if isinstance(hub, ContactHubDevice):
         hub.state_source = seam.contact_state
+    _say({"serving": True})                      # mapped: the parent may unlink the file
 
     engine = _CountingEngine(BusEngine(devices, clock))
     capture = None
@@ -241,6 +244,10 @@ class BusProcess:
             "capture": None if capture is None else str(capture),
             "capture_started": capture_started}}) + "\n")
         self.proc.stdin.flush()
+        msg = self._message(30.0)
+        if not msg or not msg.get("serving"):
+            why = (msg or {}).get("error") or f"the bus process exited ({self.proc.poll()})"
+            raise TransportError(why)
 
     def alive(self) -> bool:
         return self.proc.poll() is None

@@ -328,6 +328,12 @@ class SharedSeam:
         return bool(self._flags[slot])
 
     # -- life cycle -----------------------------------------------------------------------
+    def unlink(self) -> None:
+        """Remove the file now; both mappings stay valid. Done once the other side has
+        attached, so that not even a kill -9 leaves the file behind."""
+        self.path.unlink(missing_ok=True)
+        self._owner = False
+
     def close(self) -> None:
         """Unmap; the creating side also removes the file."""
         self._cmd = self._states = self._contacts = self._flags = self._words = None

@@ -179,3 +179,48 @@ def test_mavlink_mocap_stream_and_firmware_telemetry_land_in_the_tlog(tmp_path):
     assert seen.get(("ATT_POS_MOCAP", 255), 0) > 50       # the bench's stream
     assert seen.get(("HEARTBEAT", 1), 0) >= 2              # the firmware, at 1 Hz
     assert {"d_hat", "A_p"} <= names
+
+
+def test_a_kill_9_of_merbench_takes_the_bus_process_with_it(tmp_path):
+    # SIGKILL gives merbench no chance to clean up: the bus process must still go (its
+    # stdin closes), the shared-memory seam must not be left in /dev/shm (it is unlinked
+    # as soon as both sides have mapped it), and the logs flushed so far stay readable.
+    out = tmp_path / "k9"
+    shm_before = set(os.listdir("/dev/shm")) if os.path.isdir("/dev/shm") else set()
+    p = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--terrain", "flat",
+                          "--start", "1.0,0,0", "--out", str(out), "--quiet", "--distance", "0"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 30
+    while not (out / "firmware.log").exists() or "ready" not in (out / "firmware.log").read_text():
+        assert time.monotonic() < deadline and p.poll() is None
+        time.sleep(0.2)
+    time.sleep(1.0)
+    meta = json.loads((out / "meta.json").read_text())
+    bus_pid = meta["bus"]["process_pid"]
+    fw_pid = events(out)[0]["pid"]
+    p.kill()
+    p.wait(timeout=10)
+    try:
+        deadline = time.monotonic() + 10
+        while True:
+            try:
+                os.kill(bus_pid, 0)
+            except ProcessLookupError:
+                break
+            # a zombie of the dead parent is reaped by init; /proc tells it is gone or dead
+            stat = Path(f"/proc/{bus_pid}/stat")
+            if stat.exists() and stat.read_text().split()[2] == "Z":
+                break
+            assert time.monotonic() < deadline, "the bus process outlived merbench"
+            time.sleep(0.1)
+    finally:
+        try:
+            os.killpg(fw_pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    if shm_before or os.path.isdir("/dev/shm"):
+        left = {f for f in set(os.listdir("/dev/shm")) - shm_before if f.startswith("merbench-seam")}
+        assert not left
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "running"          # what a kill -9 leaves: the last flush
+    assert len((out / "truth.csv").read_text().splitlines()) > 10

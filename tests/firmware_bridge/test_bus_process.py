@@ -31,6 +31,8 @@ def served(tmp_path):
     bus = BusProcess(ROBOT, "pty://", timing="fast")
     seam = SharedSeam.create(len(ids), directory=tmp_path)
     bus.serve(seam.path, ids, 200, tmp_path / "capture.jsonl", time.monotonic())
+    seam.unlink()                  # both sides have it mapped: the file can go at once
+    assert not seam.path.exists()
     port = PortHandler(bus.port)
     port.baudrate = 1_000_000
     assert port.openPort()
@@ -128,6 +130,15 @@ def test_stop_reports_counts_and_capture(tmp_path):
     assert not bus.alive()
     lines = (tmp_path / "capture.jsonl").read_text().splitlines()
     assert len(lines) >= 1 + 2 * ok                  # header, then both directions
+
+
+def test_an_unknown_slot_id_is_an_error_naming_it(tmp_path):
+    bus = BusProcess(ROBOT, "pty://", timing="fast")
+    seam = SharedSeam.create(2, directory=tmp_path)
+    with pytest.raises(TransportError, match="no servo with ID 99"):
+        bus.serve(seam.path, [1, 99], 200, None, time.monotonic())
+    bus.stop()
+    seam.close()
 
 
 def test_a_bad_transport_fails_with_the_childs_message(tmp_path):
