@@ -22,12 +22,13 @@ First it measures the **pty floor**: the same SDK client against a bare server i
 process that answers each request with canned status bytes (``select``, ``read``, one
 ``write``; no engine, no scheduling). That round trip (kernel pty hand-offs both ways,
 wake-ups, the SDK's own Python) is in every measured latency and no bus could remove
-it. A second, paced floor (``floor-w``) writes each canned status when its last byte
-would arrive on an ideal wire, counted from when the request was read (as the bus
-counts; sleeping, then busy-waiting the last ``DEFAULT_WAKE_LEAD``): the best a
-wire-timed bus on this pty could do. Its
-p50 is "ideal + floor", and the wire rows give ``p50/(ideal+floor)`` against it next
-to the plain ``p50/ideal``.
+it; the wire rows give ``p50/(ideal+floor)``, the median over the ideal wire time plus
+the floor's median, next to the plain ``p50/ideal``. That floor is a lower bound: with an
+immediate reply part of the hand-off overlaps the client's own write call. So a second,
+paced floor (``floor-w``) writes each canned status when its last byte would arrive on
+an ideal wire, counted from when the request was read (as the bus counts; sleeping,
+then busy-waiting the last ``DEFAULT_WAKE_LEAD``): about the best a wire-timed bus on
+this pty could do, to compare the wire rows with.
 
 Usage: python benchmarks/bus_latency.py [--n 2000] [--physics-hz 500] [--baud 1000000]
        [--only fast|wire] [--timer-slack-ns 1000] [--wake-lead-us 100] [--no-floor]
@@ -251,7 +252,7 @@ def serve(timing: str, physics_hz: float | None, n_iter: int, baud: int,
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2000, help="transactions per case")
-    ap.add_argument("--physics-hz", type=float, default=500.0)
+    ap.add_argument("--physics-hz", type=float, default=500.0, help="0: no physics runs")
     ap.add_argument("--baud", type=int, default=1_000_000)
     ap.add_argument("--only", choices=("fast", "wire"), help="run one timing mode only")
     ap.add_argument("--client", metavar="PTY", help=argparse.SUPPRESS)
@@ -271,7 +272,8 @@ def main() -> None:
         client(args.client, args.n, args.baud, args.out)
         return
 
-    runs = [(t, hz) for t in ("fast", "wire") for hz in (None, args.physics_hz)
+    runs = [(t, hz) for t in ("fast", "wire")
+            for hz in ((None, args.physics_hz) if args.physics_hz else (None,))
             if args.only in (None, t)]
     print(f"bus latency, dynamixel-sdk client over a pty, {args.n} transactions a case, "
           f"{args.baud} bit/s, physics {args.physics_hz:g} Hz (default MER)")
@@ -280,7 +282,7 @@ def main() -> None:
 
     print(f"wake lead {1e6 * (DEFAULT_WAKE_LEAD if wake_lead is None else wake_lead):g} us; "
           f"floor: canned replies at once; floor-w: canned replies at ideal wire times; "
-          f"p50/(ideal+floor): wire p50 over floor-w p50")
+          f"p50/(ideal+floor): p50 over (ideal + floor p50)")
     print(f"{'timing':6} {'physics':8} {'case':14} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} "
           f"{'tx/s':>7} {'ideal ms':>9} {'p50/ideal':>9} {'p50/(ideal+floor)':>17} {'fails':>5}")
     floor_p50: dict[str, float] = {}
@@ -296,11 +298,11 @@ def main() -> None:
             lat = np.array(r["lat"]) * 1e3
             p50, p99, mx = np.percentile(lat, 50), np.percentile(lat, 99), lat.max()
             ideal = ideal_wire_time(case, n, args.baud) * 1e3
-            if timing == "floor-w":
-                floor_p50[case] = p50              # = ideal + the pty floor
+            if timing == "floor":
+                floor_p50[case] = p50
             ratio = f"{p50 / ideal:9.2f}" if timing in ("wire", "floor-w") else f"{'-':>9}"
-            ratio_floor = (f"{p50 / floor_p50[case]:17.2f}"
-                           if timing == "wire" and case in floor_p50 else f"{'-':>17}")
+            ratio_floor = (f"{p50 / (ideal + floor_p50[case]):17.2f}"
+                           if timing in ("wire", "floor-w") and case in floor_p50 else f"{'-':>17}")
             print(f"{timing:6} {('%g Hz' % hz) if hz else 'none':8} {case:14} {p50:8.3f} {p99:8.3f} "
                   f"{mx:8.3f} {len(lat) / r['wall']:7.0f} {ideal:9.3f} {ratio} {ratio_floor} "
                   f"{r['fails']:5d}")
