@@ -32,8 +32,9 @@ from .timing import ReplyScheduler
 from .transports.base import Transport
 
 DEFAULT_BAUD = 1_000_000
-# How early a loop wakes for a wire-timed reply (s): about the p90 of select()'s
-# late wake-up on the 2-core VM the benchmarks ran on (docs/bus.md, "Performance").
+# How early a loop wakes for a wire-timed reply (s): above the p95 of select()'s late
+# wake-up on the 2-core VM the benchmarks ran on (p50 44 us, p90 63 us, p95 84 us,
+# p99 157 us at a 1 us timer slack; docs/bus.md, "Performance").
 DEFAULT_WAKE_LEAD = 100e-6
 
 
