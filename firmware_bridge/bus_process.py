@@ -157,7 +157,7 @@ def child_main(argv: list[str] | None = None) -> int:
     try:
         while not stop:
             now = time.monotonic()
-            due = bus.next_deadline()
+            due = bus.next_wakeup()                # a little early: select() wakes late
             wait = IDLE_S if due is None else min(IDLE_S, max(due - now, 0.0))
             r, _, _ = select.select(fds, [], [], wait)
             if 0 in r:
