@@ -37,7 +37,8 @@ from firmware_bridge.bus_process import BusProcess
 from firmware_bridge.bus_spec import robot_bus_spec
 from firmware_bridge.servo_io import HardwareError
 from firmware_bridge.shared_io import SharedSeam
-from firmware_bridge.timing import set_timer_slack
+from firmware_bridge.timing import (lock_memory, realtime_scheduling, set_timer_slack,
+                                    unlock_memory)
 
 from . import analysis
 from .firmware_process import (FirmwareProcess, default_firmware_command, describe_exit,
@@ -87,7 +88,9 @@ class RunConfig:
     mavlink: str | None = None         # e.g. "udpout:127.0.0.1:14550": stream the head pose
     progress: bool = True
     wait_for_firmware: bool = True     # False for `merbench serve` (no child process)
-    rt_priority: int = 0               # SCHED_FIFO priority of the bench loop; 0: normal scheduling
+    # SCHED_FIFO priority of the world loop when permitted, the bus process one above it
+    # (its deadlines are the shorter); 0: normal scheduling. docs/realtime.md.
+    rt_priority: int = 50
 
 
 @dataclass
@@ -122,7 +125,8 @@ class Run:
                                 f"{(missing or [self.robot.hub_id])[0]}")
         # the port first: a busy port or a bad link is an error before anything is written
         self.bus = BusProcess(cfg.robot, cfg.transport, timing=cfg.timing,
-                              ignore_baud=cfg.ignore_baud)
+                              ignore_baud=cfg.ignore_baud,
+                              rt_priority=cfg.rt_priority + 1 if cfg.rt_priority else 0)
         self.seam = None
         try:
             self._build_world_and_bus()
@@ -264,20 +268,22 @@ class Run:
                 self.firmware = FirmwareProcess(cmd, self.port, self.rd.file("firmware.log"))
             if self.on_ready:
                 self.on_ready(self.port)
+            # Everything built so far lives for the whole run: freeze it out of the
+            # garbage collector's reach, so a full collection cannot stall the loop
+            # (measured: a 114 ms stall inside a long-lived test process). Done before
+            # SCHED_FIFO: a long stretch at real-time priority starves the kernel's
+            # per-CPU tty work, and the firmware's first ping timed out behind it.
+            gc.collect()
+            gc.freeze()
+            # One BLAS thread: the mocap's small linear algebra gains nothing from a
+            # second, and idle OpenBLAS workers spin-wait after each call, on the core
+            # the firmware and the bus need.
+            self._blas = threadpool_limits(limits=1, user_api="blas")
             if self.firmware:
                 self.firmware.start()
                 self.rd.events.emit("firmware_start", pid=self.firmware.pid, argv=self.firmware.argv)
             self.scheduler = self._realtime_scheduling()
             set_timer_slack()                 # steps wake on time (timing.py)
-            # Everything built so far lives for the whole run: freeze it out of the
-            # garbage collector's reach, so a full collection cannot stall the loop
-            # (measured: a 114 ms stall inside a long-lived test process).
-            gc.collect()
-            gc.freeze()
-            # One BLAS thread: the mocap's small linear algebra gains nothing from a
-            # second, and OpenBLAS workers spin after each call on the core the firmware
-            # and the bus need (measured: 6916 overruns in 20 s with two, 494 with one).
-            self._blas = threadpool_limits(limits=1, user_api="blas")
             self._wall0 = time.monotonic()
             self.pacer.start(self._wall0)
             self._loop(self._run_checks)
@@ -301,27 +307,40 @@ class Run:
         return RunResult(self.rd.path, summary, code)
 
     def _realtime_scheduling(self) -> str:
-        """Optionally run the bench loop (not the firmware: it is started first) at
-        SCHED_FIFO priority. Off by default: with a firmware busy-polling its pty it
-        measured worse than normal scheduling, since the kernel's tty work then waits
-        behind it (docs/realtime.md). The policy is reset on fork."""
-        prio = self.cfg.rt_priority
-        if not prio or not hasattr(os, "sched_setscheduler"):
-            return "normal"
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0),
-                                  os.sched_param(prio))
-        except (PermissionError, OSError) as e:
-            self.rd.events.emit("realtime_priority_unavailable", reason=str(e))
-            return "normal (SCHED_FIFO not permitted)"
-        return f"SCHED_FIFO {prio}"
+        """Run the world loop (not the firmware: it is started first, and keeps normal
+        scheduling) at SCHED_FIFO ``rt_priority`` when permitted, said in the events
+        when not. With it: the world's memory locked, and with two or more CPUs the
+        world on the last one and the bus process on the others, so the bus (one
+        priority above) preempts the firmware's busy-polling, never a step. The
+        firmware may run anywhere; it gets what the two leave (docs/realtime.md)."""
+        got = realtime_scheduling(self.cfg.rt_priority)
+        if "not permitted" in got:
+            self.rd.events.emit("realtime_priority_unavailable", requested=self.cfg.rt_priority)
+            return got
+        if not got.startswith("SCHED_FIFO"):
+            return got
+        if lock_memory():
+            got += ", memory locked"
+        cpus = sorted(os.sched_getaffinity(0))
+        if len(cpus) >= 2:
+            self._cpus = set(cpus)
+            try:
+                os.sched_setaffinity(0, {cpus[-1]})
+                self.bus.pin(set(cpus[:-1]))
+                got += f", world on CPU {cpus[-1]}, bus on {','.join(map(str, cpus[:-1]))}"
+            except OSError as e:
+                self.rd.events.emit("cpu_pinning_failed", reason=str(e))
+        return got
 
     def _restore_scheduling(self) -> None:
         if getattr(self, "scheduler", "normal").startswith("SCHED_FIFO"):
             try:
                 os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+                if getattr(self, "_cpus", None):
+                    os.sched_setaffinity(0, self._cpus)
             except OSError:
                 pass
+            unlock_memory()
             self.scheduler = "normal"
 
     def _on_signal(self, signum, frame) -> None:
@@ -544,6 +563,7 @@ class Run:
             "firmware_exit": describe_exit(fw_code) if self.firmware else None,
             "events": dict(self.rd.events.counts),
             "scheduler": getattr(self, "_scheduler_used", None),
+            "bus_scheduler": self.bus.scheduler,
         }
         return s
 

@@ -33,7 +33,8 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=100.0, help="firmware control rate, Hz")
     ap.add_argument("--terrain", default="rg032")
     ap.add_argument("--no-mocap", action="store_true")
-    ap.add_argument("--rt-priority", type=int, default=0, help="bench SCHED_FIFO priority (0: off)")
+    ap.add_argument("--rt-priority", type=int, default=50,
+                    help="world SCHED_FIFO priority, the bus one above (default 50; 0: off)")
     ap.add_argument("--out", default=None, help="run directory (default: a temporary one)")
     args = ap.parse_args()
 
@@ -66,7 +67,7 @@ def main() -> int:
         ("bus process CPU", f"{cpu.get('bus_s', 0):.1f} s ({100 * (cpu.get('bus_fraction') or 0):.0f} % of a core)"),
         ("firmware CPU", f"{cpu['firmware_s']:.1f} s ({100 * cpu['firmware_fraction']:.0f} % of a core)"),
         ("bus errors", f"{s['bus']['errors']}"),
-        ("bench scheduling", s.get("scheduler") or "?"),
+        ("scheduling (world / bus)", f"{s.get('scheduler') or '?'} / {s.get('bus_scheduler') or '?'}"),
         ("mocap", "off" if args.no_mocap else f"{s['mocap']['frames']} frames"),
     ]
     if m:

@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import MerbenchError, TransportError
+from .timing import lock_memory, realtime_scheduling
 
 PUBLISH_FLAGS_S = 0.05      # watchdog flags and counters to the seam, s
 IDLE_S = 0.005              # longest select() without traffic (Bus Watchdog ticks)
@@ -85,6 +86,8 @@ def child_main(argv: list[str] | None = None) -> int:
     ap.add_argument("--transport", default="pty://")
     ap.add_argument("--timing", default="wire", choices=("wire", "fast"))
     ap.add_argument("--ignore-baud", action="store_true")
+    ap.add_argument("--rt-priority", type=int, default=0,
+                    help="serve at this SCHED_FIFO priority when permitted (0: normal)")
     args = ap.parse_args(argv)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     stop = []
@@ -111,8 +114,11 @@ def child_main(argv: list[str] | None = None) -> int:
         return 2
     port = getattr(transport, "link", None) or getattr(transport, "slave_path", None) \
         or transport.description
+    scheduler = realtime_scheduling(args.rt_priority)
+    if scheduler.startswith("SCHED_FIFO") and lock_memory():
+        scheduler += ", memory locked"
     _say({"ready": True, "port": str(port), "description": transport.description,
-          "baud": spec.baud, "devices": device_models(devices)})
+          "baud": spec.baud, "devices": device_models(devices), "scheduler": scheduler})
 
     buf = bytearray()
     line = None
@@ -203,9 +209,10 @@ class BusProcess:
     """
 
     def __init__(self, robot: str | os.PathLike, transport: str = "pty://", *,
-                 timing: str = "wire", ignore_baud: bool = False, ready_timeout: float = 30.0):
+                 timing: str = "wire", ignore_baud: bool = False, rt_priority: int = 0,
+                 ready_timeout: float = 30.0):
         argv = [sys.executable, "-m", "firmware_bridge.bus_process", "--robot", str(robot),
-                "--transport", transport, "--timing", timing]
+                "--transport", transport, "--timing", timing, "--rt-priority", str(rt_priority)]
         if ignore_baud:
             argv.append("--ignore-baud")
         env = dict(os.environ)
@@ -223,6 +230,7 @@ class BusProcess:
         self.description: str = msg["description"]
         self.baud: int = msg["baud"]
         self.devices: dict[str, str] = msg["devices"]
+        self.scheduler: str = msg.get("scheduler", "normal")
 
     @property
     def pid(self) -> int:
@@ -248,6 +256,10 @@ class BusProcess:
         if not msg or not msg.get("serving"):
             why = (msg or {}).get("error") or f"the bus process exited ({self.proc.poll()})"
             raise TransportError(why)
+
+    def pin(self, cpus: set[int]) -> None:
+        """Keep the bus process on these CPUs (``sched_setaffinity``)."""
+        os.sched_setaffinity(self.proc.pid, cpus)
 
     def alive(self) -> bool:
         return self.proc.poll() is None

@@ -17,6 +17,7 @@ due at once. Times are seconds on the caller's clock (``time.monotonic`` in a bu
 from __future__ import annotations
 
 import math
+import os
 from collections import deque
 from dataclasses import dataclass
 from typing import Iterable, Protocol
@@ -145,3 +146,38 @@ def set_timer_slack(ns: int = 1000) -> bool:
         return ctypes.CDLL(None, use_errno=True).prctl(29, int(ns), 0, 0, 0) == 0  # PR_SET_TIMERSLACK
     except (OSError, AttributeError):
         return False
+
+
+def realtime_scheduling(priority: int) -> str:
+    """Put this process at SCHED_FIFO ``priority`` if asked and permitted; what it got.
+    The policy is reset in children (``SCHED_RESET_ON_FORK``)."""
+    if not priority or not hasattr(os, "sched_setscheduler"):
+        return "normal"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0),
+                              os.sched_param(priority))
+    except OSError:
+        return "normal (SCHED_FIFO not permitted)"
+    return f"SCHED_FIFO {priority}"
+
+
+def lock_memory() -> bool:
+    """Lock this process's pages in RAM (``mlockall(MCL_CURRENT | MCL_FUTURE)``), so no
+    page it touches in the loop has to be faulted back in: on these machines a kernel
+    reclaimer (DAMON pageout) drops the code pages of idle libraries, and re-reading them
+    stalled a step by milliseconds (docs/realtime.md). False when not permitted."""
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).mlockall(3) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def unlock_memory() -> None:
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).munlockall()
+    except (OSError, AttributeError):
+        pass

@@ -43,8 +43,9 @@ def _add_world_args(p: argparse.ArgumentParser) -> None:
                         "mocap_overhead.mp4; frames it cannot keep up with are dropped")
     p.add_argument("--mavlink", default=None, metavar="URL",
                    help="stream the head pose as ATT_POS_MOCAP, e.g. udpout:127.0.0.1:14550")
-    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
-                   help="run the bench loop at this SCHED_FIFO priority when permitted (default 0: off; measured worse with a pty, see docs/realtime.md)")
+    p.add_argument("--rt-priority", type=int, default=50, metavar="N",
+                   help="SCHED_FIFO priority of the world loop when permitted, the bus process "
+                        "one above (default 50; 0: normal scheduling). See docs/realtime.md")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
 
