@@ -91,6 +91,7 @@ class RunConfig:
     # SCHED_FIFO priority of the world loop when permitted, the bus process one above it
     # (its deadlines are the shorter); 0: normal scheduling. docs/realtime.md.
     rt_priority: int = 50
+    pin_cpus: bool = True              # with SCHED_FIFO: the world on its own CPU
 
 
 @dataclass
@@ -322,7 +323,7 @@ class Run:
         if lock_memory():
             got += ", memory locked"
         cpus = sorted(os.sched_getaffinity(0))
-        if len(cpus) >= 2:
+        if len(cpus) >= 2 and self.cfg.pin_cpus:
             self._cpus = set(cpus)
             try:
                 os.sched_setaffinity(0, {cpus[-1]})

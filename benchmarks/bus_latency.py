@@ -30,6 +30,12 @@ an ideal wire, counted from when the request was read (as the bus counts; sleepi
 then busy-waiting the last ``DEFAULT_WAKE_LEAD``): about the best a wire-timed bus on
 this pty could do, to compare the wire rows with.
 
+Physics runs two ways: ``500 Hz``, bare pybullet in the bus's own thread (the worst
+case the issue names), and ``500 sep``, the deployed arrangement of ``merbench run``:
+the bus in its own process and the real world (mer_n6_point on rg032, servo model and
+all) stepping in real time in another, joined by the shared-memory seam, at the run's
+scheduling (``serve_split``).
+
 Usage: python benchmarks/bus_latency.py [--n 2000] [--physics-hz 500] [--baud 1000000]
        [--only fast|wire] [--timer-slack-ns 1000] [--wake-lead-us 100] [--no-floor]
 """
@@ -63,7 +69,7 @@ def ideal_wire_time(case: str, n: int, baud: int) -> float:
 
 
 # -- the client (child process) -------------------------------------------------------
-def client(path: str, n_iter: int, baud: int, out_path: str) -> None:
+def client(path: str, n_iter: int, baud: int, out_path: str, ids: list[int] | None = None) -> None:
     from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, PacketHandler, PortHandler
 
     port = PortHandler(path)
@@ -74,10 +80,10 @@ def client(path: str, n_iter: int, baud: int, out_path: str) -> None:
     for case, n in CASES:
         if n == 1:
             def once():
-                return ph.read4ByteTxRx(port, 1, PRESENT_POSITION)[1]
+                return ph.read4ByteTxRx(port, ids[0] if ids else 1, PRESENT_POSITION)[1]
         else:
             group = GroupSyncRead(port, ph, PRESENT_POSITION, 4)
-            for i in range(1, n + 1):
+            for i in (ids[:n] if ids else range(1, n + 1)):
                 group.addParam(i)
             once = group.txRxPacket
         for _ in range(50):                       # warm up
@@ -125,11 +131,12 @@ class Physics:
         self.steps += 1
 
 
-def _run_client(path: str, n_iter: int, baud: int):
+def _run_client(path: str, n_iter: int, baud: int, ids: list[int] | None = None):
     out_file = tempfile.NamedTemporaryFile(suffix=".json", delete=False)
     out_file.close()
     child = subprocess.Popen([sys.executable, __file__, "--client", path,
-                              "--n", str(n_iter), "--baud", str(baud), "--out", out_file.name])
+                              "--n", str(n_iter), "--baud", str(baud), "--out", out_file.name]
+                             + (["--ids", ",".join(map(str, ids))] if ids else []))
     return child, out_file.name
 
 
@@ -249,6 +256,62 @@ def serve(timing: str, physics_hz: float | None, n_iter: int, baud: int,
     return result, stats
 
 
+def serve_split(timing: str, physics_hz: float, n_iter: int) -> tuple[dict, dict]:
+    """The deployed arrangement (``merbench run``): the bus in its own process
+    (``BusProcess``), the world (the default MER on rg032, its servo model feeding the
+    states the client reads) stepping in real time in this one, joined by the seam;
+    both at the run's scheduling (SCHED_FIFO 50 / 51, the world on its own CPU, when
+    permitted). The client reads the robot's own servo IDs."""
+    from bench.pacer import Pacer
+    from bench.robot import load_robot
+    from bench.terrain import load_terrain
+    from bench.world import PhysicsSettings, World
+    from firmware_bridge.bus_process import BusProcess
+    from firmware_bridge.shared_io import SharedSeam
+    from firmware_bridge.timing import lock_memory, realtime_scheduling
+
+    robot = load_robot("mer_n6_point")
+    mode = os.environ.get("SPLIT_SCHED", "fifo-pin")
+    bus = BusProcess("mer_n6_point", "pty://", timing=timing,
+                     rt_priority=51 if mode.startswith("fifo") else 0)
+    world = World(robot, load_terrain("rg032"),
+                  PhysicsSettings(rate=physics_hz, servo_rate=physics_hz, contact_rate=physics_hz))
+    seam = SharedSeam.create(len(world.joint_names))
+    world.attach_seam(seam)
+    bus.serve(seam.path, list(world.servo_ids), robot.hub_id, None, time.monotonic())
+    seam.unlink()
+    cpus = sorted(os.sched_getaffinity(0))
+    sched = realtime_scheduling(50 if mode.startswith("fifo") else 0)
+    if sched.startswith("SCHED_FIFO"):
+        lock_memory()
+        if len(cpus) > 1 and mode == "fifo-pin":
+            os.sched_setaffinity(0, {cpus[-1]})
+            bus.pin(set(cpus[:-1]))
+    child, out_name = _run_client(bus.port, n_iter, bus.baud, ids=list(world.servo_ids))
+    pacer = Pacer(world.dt, realtime=True, tolerance=0.002, max_lag=0.25)
+    pacer.start(time.monotonic())
+    step_time = 0.0
+    try:
+        while child.poll() is None:
+            now = time.monotonic()
+            if not pacer.due(now):
+                select.select([], [], [], max(pacer.next_deadline() - now, 0.0))
+                continue
+            pacer.mark_step(now)
+            a = time.perf_counter()
+            world.step()
+            step_time += time.perf_counter() - a
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setaffinity(0, set(cpus))
+        bus.stop()
+        seam.close()
+        world.close()
+    result = _client_result(child, out_name)
+    return result, {"steps": pacer.steps, "overruns": pacer.overruns, "late": [],
+                    "mean_step_ms": 1e3 * step_time / max(pacer.steps, 1), "scheduling": sched}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=2000, help="transactions per case")
@@ -257,6 +320,7 @@ def main() -> None:
     ap.add_argument("--only", choices=("fast", "wire"), help="run one timing mode only")
     ap.add_argument("--client", metavar="PTY", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
+    ap.add_argument("--ids", help=argparse.SUPPRESS)
     ap.add_argument("--timer-slack-ns", type=int, default=1000,
                     help="the bus process's timer slack (Linux; 0 leaves the 50 us default)")
     ap.add_argument("--wake-lead-us", type=float, default=None,
@@ -269,11 +333,12 @@ def main() -> None:
 
         set_timer_slack(args.timer_slack_ns)
     if args.client:
-        client(args.client, args.n, args.baud, args.out)
+        client(args.client, args.n, args.baud, args.out,
+               [int(i) for i in args.ids.split(",")] if args.ids else None)
         return
 
     runs = [(t, hz) for t in ("fast", "wire")
-            for hz in ((None, args.physics_hz) if args.physics_hz else (None,))
+            for hz in ((None, args.physics_hz, -args.physics_hz) if args.physics_hz else (None,))
             if args.only in (None, t)]
     print(f"bus latency, dynamixel-sdk client over a pty, {args.n} transactions a case, "
           f"{args.baud} bit/s, physics {args.physics_hz:g} Hz (default MER)")
@@ -291,6 +356,8 @@ def main() -> None:
     for timing, hz in runs:
         if timing.startswith("floor"):
             result, stats = floor(args.n, args.baud, paced=timing == "floor-w"), {}
+        elif hz and hz < 0:
+            result, stats = serve_split(timing, -hz, args.n)
         else:
             result, stats = serve(timing, hz, args.n, args.baud, wake_lead)
         for case, n in CASES:
@@ -303,7 +370,8 @@ def main() -> None:
             ratio = f"{p50 / ideal:9.2f}" if timing in ("wire", "floor-w") else f"{'-':>9}"
             ratio_floor = (f"{p50 / (ideal + floor_p50[case]):17.2f}"
                            if timing in ("wire", "floor-w") and case in floor_p50 else f"{'-':>17}")
-            print(f"{timing:6} {('%g Hz' % hz) if hz else 'none':8} {case:14} {p50:8.3f} {p99:8.3f} "
+            where = "none" if not hz else (f"{-hz:g} sep" if hz < 0 else f"{hz:g} Hz")
+            print(f"{timing:6} {where:8} {case:14} {p50:8.3f} {p99:8.3f} "
                   f"{mx:8.3f} {len(lat) / r['wall']:7.0f} {ideal:9.3f} {ratio} {ratio_floor} "
                   f"{r['fails']:5d}")
         if timing == "wire" and stats["late"]:
@@ -312,7 +380,9 @@ def main() -> None:
                   f"p99 {np.percentile(late, 99):.3f} ms")
         if hz:
             print(f"       physics: {stats['steps']} steps, mean step {stats['mean_step_ms']:.3f} ms, "
-                  f"{stats['overruns']} overruns")
+                  f"{stats['overruns']} overruns"
+                  + (f"; in its own process, {stats['scheduling']}" if hz < 0 else
+                     "; in the bus's thread"))
 
 
 if __name__ == "__main__":

@@ -10,21 +10,73 @@ run's summary and the firmware's own report:
 - CPU use of the bench (world) process, the bus process and the firmware (fraction of
   one core).
 
+Then, side by side, the machine's own floor: a trivial loop with the world's period
+(2 ms), doing busy work as long as the run's mean world CPU per step, at the same
+scheduling (SCHED_FIFO, pinned to the world's CPU) while a busy loop holds the other
+CPU(s) as the firmware's busy-polling does; its overruns over 2 ms are what no
+physics loop on this machine can go below.
+
 Target (issue 4): zero overruns over 2 ms, achieved rate within 2 % of requested.
 
-    python benchmarks/hil_realtime.py [--duration 60] [--rate 100] [--no-mocap]
+    python benchmarks/hil_realtime.py [--duration 60] [--rate 100] [--no-mocap] [--no-floor]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import shlex
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
+
+
+SPIN = "import time, sys\nend = time.monotonic() + float(sys.argv[1])\nwhile time.monotonic() < end: pass\n"
+
+
+def platform_floor(duration: float, work: float, rt_priority: int) -> dict:
+    """Overruns (> 2 ms late) of a trivial 2 ms loop doing ``work`` s of busy work a
+    period, at the run's scheduling, with the other CPUs kept busy."""
+    import numpy as np
+
+    cpus = sorted(os.sched_getaffinity(0))
+    spinners = [subprocess.Popen([sys.executable, "-c", SPIN, str(duration + 1)])
+                for _ in cpus[:-1]]
+    sched = "normal"
+    try:
+        if rt_priority:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+                sched = f"SCHED_FIFO {rt_priority}"
+                if len(cpus) > 1:
+                    os.sched_setaffinity(0, {cpus[-1]})
+            except OSError:
+                pass
+        period, late = 0.002, []
+        t0 = nxt = time.monotonic()
+        while nxt - t0 < duration:
+            nxt += period
+            now = time.monotonic()
+            if nxt > now:
+                time.sleep(nxt - now)
+            late.append(time.monotonic() - nxt)
+            end = time.perf_counter() + work
+            while time.perf_counter() < end:
+                pass
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setaffinity(0, set(cpus))
+        for sp in spinners:
+            sp.kill()
+            sp.wait()
+    late_ms = np.asarray(late) * 1e3
+    return {"periods": len(late_ms), "over_2ms": int((late_ms > 2).sum()),
+            "p99": float(np.percentile(late_ms, 99)), "max": float(late_ms.max()),
+            "scheduler": sched}
 
 
 def main() -> int:
@@ -36,6 +88,8 @@ def main() -> int:
     ap.add_argument("--rt-priority", type=int, default=50,
                     help="world SCHED_FIFO priority, the bus one above (default 50; 0: off)")
     ap.add_argument("--out", default=None, help="run directory (default: a temporary one)")
+    ap.add_argument("--no-floor", action="store_true", help="skip the machine's floor")
+    ap.add_argument("--no-pin", action="store_true", help="pass --no-pin to merbench run")
     args = ap.parse_args()
 
     out = Path(args.out or tempfile.mkdtemp(prefix="hil_realtime-")) / "run"
@@ -45,6 +99,8 @@ def main() -> int:
            "--firmware-args", f"--rate {args.rate:g}", "--rt-priority", str(args.rt_priority)]
     if args.no_mocap:
         cmd.append("--no-mocap")
+    if args.no_pin:
+        cmd.append("--no-pin")
     print("running:", " ".join(shlex.quote(c) for c in cmd), flush=True)
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
@@ -75,6 +131,15 @@ def main() -> int:
         rows.insert(5, ("firmware control rate", f"{achieved:.2f} Hz of {requested:g} Hz "
                         f"({100 * (achieved / requested - 1):+.2f} %), late ticks {m.group(3)}, "
                         f"skipped {m.group(4)}, worst {m.group(5)} ms"))
+    if not args.no_floor:
+        work = cpu["bench_s"] / max(late["steps"], 1)
+        f = platform_floor(args.duration, work, args.rt_priority)
+        rows.append(("machine floor (trivial loop)",
+                     f"{f['over_2ms']} overruns in {f['periods']} periods "
+                     f"({100 * f['over_2ms'] / f['periods']:.3f} %), p99 {f['p99']:.3f} ms, "
+                     f"max {f['max']:.2f} ms; {work * 1e3:.2f} ms work a period, {f['scheduler']}"))
+        rows.append(("run / floor overruns", f"{s['overruns'] / max(f['over_2ms'], 1):.1f} x"
+                     + ("" if f["over_2ms"] else " (floor had none: shown against 1)")))
     w = max(len(k) for k, _ in rows)
     for k, v in rows:
         print(f"{k:<{w}}  {v}")

@@ -43,6 +43,8 @@ def _add_world_args(p: argparse.ArgumentParser) -> None:
                         "mocap_overhead.mp4; frames it cannot keep up with are dropped")
     p.add_argument("--mavlink", default=None, metavar="URL",
                    help="stream the head pose as ATT_POS_MOCAP, e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--no-pin", action="store_true",
+                   help="with SCHED_FIFO, do not pin the world to its own CPU")
     p.add_argument("--rt-priority", type=int, default=50, metavar="N",
                    help="SCHED_FIFO priority of the world loop when permitted, the bus process "
                         "one above (default 50; 0: normal scheduling). See docs/realtime.md")
@@ -92,7 +94,7 @@ def _config(args, **kw):
         transport=transport_url(args.link, args.tcp), runs_root=Path(args.runs),
         run_dir=Path(args.out) if args.out else None, physics_rate=args.physics_rate,
         friction=args.friction, progress=not args.quiet, mocap=not args.no_mocap,
-        rt_priority=args.rt_priority, mocap_rate=args.mocap_rate, mocap_noise_px=args.mocap_noise,
+        rt_priority=args.rt_priority, pin_cpus=not args.no_pin, mocap_rate=args.mocap_rate, mocap_noise_px=args.mocap_noise,
         mocap_image_rate=args.mocap_image_rate, mavlink=args.mavlink, **kw)
 
 
