@@ -245,18 +245,14 @@ class SharedSeam:
     def publish_states(self, columns) -> None:
         """Physics side: every slot's ``ServoState`` values, a (len(STATE_FIELDS), slots)
         array-like in ``STATE_FIELDS`` order."""
-        w, i = self._words, self._state_seq
-        seq = w[i]
-        w[i] = seq + 1.0
-        self._states[...] = columns
-        w[i] = seq + 2.0
+        self._write_block(self._state_seq, self._states, columns)
 
     def servo_state(self, slot: int) -> ServoState:
         """Bus side: the slot's latest state (one object per publication, built lazily)."""
         w, i = self._words, self._state_seq
         seq = w[i]
         if seq != self._state_cache_seq:
-            self._refresh_states(seq)
+            self._refresh_states()
         st = self._state_objs[slot]
         if st is None:
             c = self._state_cols
@@ -269,16 +265,31 @@ class SharedSeam:
                 velocity_trajectory=c[11][slot])
         return st
 
-    def _refresh_states(self, seq: float) -> None:
-        w, i = self._words, self._state_seq
+    def _read_block(self, i: int, block: np.ndarray) -> tuple[float, np.ndarray] | None:
+        """Seqlock read: (sequence, copy of ``block``) of a complete publication, or None
+        when the writer kept it busy (the caller keeps what it had)."""
+        w = self._words
         for _ in range(1000):
-            if seq % 2 == 0:
-                cols = self._states.copy()
-                if w[i] == seq:
-                    break
             seq = w[i]
-        else:
+            if seq % 2 == 0:
+                copy = block.copy()
+                if w[i] == seq:
+                    return seq, copy
+        return None
+
+    def _write_block(self, i: int, block: np.ndarray, values) -> None:
+        """Seqlock write: sequence odd, the values, sequence even."""
+        w = self._words
+        seq = w[i]
+        w[i] = seq + 1.0
+        block[...] = values
+        w[i] = seq + 2.0
+
+    def _refresh_states(self) -> None:
+        got = self._read_block(self._state_seq, self._states)
+        if got is None:
             return                          # keep the previous states
+        seq, cols = got
         if seq == 0:                        # nothing published yet: a servo at rest
             st = ServoState()
             self._state_cols = [[getattr(st, f)] * self.slots for f in STATE_FIELDS]
@@ -293,29 +304,20 @@ class SharedSeam:
 
     # -- contacts: physics side writes, bus side reads -----------------------------------
     def publish_contacts(self, state: ContactState) -> None:
-        w, i = self._words, self._contact_seq
-        seq = w[i]
-        w[i] = seq + 1.0
-        c = self._contacts
-        c[0] = state.mask
+        values = np.zeros(1 + MAX_FEET)
+        values[0] = state.mask
         n = min(len(state.touchdowns), MAX_FEET)
-        c[1:1 + n] = state.touchdowns[:n]
-        w[i] = seq + 2.0
+        values[1:1 + n] = state.touchdowns[:n]
+        self._write_block(self._contact_seq, self._contacts, values)
 
     def contact_state(self) -> ContactState:
-        w, i = self._words, self._contact_seq
-        seq = w[i]
         cached_seq, cached = self._contact_cache
-        if seq == cached_seq:
+        if self._words[self._contact_seq] == cached_seq:
             return cached
-        for _ in range(1000):
-            if seq % 2 == 0:
-                vals = self._contacts.copy()
-                if w[i] == seq:
-                    break
-            seq = w[i]
-        else:
+        got = self._read_block(self._contact_seq, self._contacts)
+        if got is None:
             return cached
+        seq, vals = got
         st = ContactState(mask=int(vals[0]), touchdowns=tuple(int(v) for v in vals[1:]))
         self._contact_cache = (seq, st)
         return st
