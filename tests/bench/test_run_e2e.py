@@ -224,3 +224,41 @@ def test_a_kill_9_of_merbench_takes_the_bus_process_with_it(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "running"          # what a kill -9 leaves: the last flush
     assert len((out / "truth.csv").read_text().splitlines()) > 10
+
+
+def test_serve_answers_an_external_firmware_until_ctrl_c(tmp_path):
+    # `merbench serve`: world and bus up, no child firmware; an SDK client started by
+    # hand finds every servo and the hub (feet at rest on flat ground all in contact).
+    from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
+
+    link, out = tmp_path / "ttyMER0", tmp_path / "serve"
+    p = subprocess.Popen([sys.executable, "-m", "bench.cli", "serve", "--terrain", "flat",
+                          "--start", "1.0,0,0", "--link", str(link), "--out", str(out),
+                          "--quiet", "--no-mocap"],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        line = ""
+        deadline = time.monotonic() + 30
+        while "bench port" not in line:
+            assert time.monotonic() < deadline and p.poll() is None
+            line = p.stdout.readline()
+        assert str(link) in line
+        time.sleep(0.5)                              # the feet settle on the floor
+        port = PortHandler(str(link))
+        port.baudrate = 1_000_000
+        assert port.openPort()
+        ph = PacketHandler(2.0)
+        ids = json.loads((out / "meta.json").read_text())
+        assert ph.ping(port, 1)[:2] == (1060, COMM_SUCCESS)          # XL430-W250-T
+        assert ph.ping(port, 41)[:2] == (1240, COMM_SUCCESS)         # XC330-M288-T
+        mask, res, err = ph.read4ByteTxRx(port, 200, 128)            # Contact Mask
+        assert (res, err) == (COMM_SUCCESS, 0) and mask == (1 << 12) - 1
+        port.closePort()
+        assert ids["bus"]["port"] == str(link)
+    finally:
+        p.send_signal(signal.SIGINT)
+        p.communicate(timeout=30)
+    assert p.returncode == 0                         # Ctrl-C is how serve is meant to end
+    s = json.loads((out / "summary.json").read_text())
+    assert s["stop_reason"] == "interrupted" and s["bus"]["replies"] >= 3
+    assert not link.exists()
