@@ -37,8 +37,7 @@ from firmware_bridge.bus_process import BusProcess
 from firmware_bridge.bus_spec import robot_bus_spec
 from firmware_bridge.servo_io import HardwareError
 from firmware_bridge.shared_io import SharedSeam
-from firmware_bridge.timing import (lock_memory, realtime_scheduling, set_timer_slack,
-                                    unlock_memory)
+from firmware_bridge.timing import realtime_scheduling, set_timer_slack
 
 from . import analysis
 from .firmware_process import (FirmwareProcess, default_firmware_command, describe_exit,
@@ -310,18 +309,18 @@ class Run:
     def _realtime_scheduling(self) -> str:
         """Run the world loop (not the firmware: it is started first, and keeps normal
         scheduling) at SCHED_FIFO ``rt_priority`` when permitted, said in the events
-        when not. With it: the world's memory locked, and with two or more CPUs the
-        world on the last one and the bus process on the others, so the bus (one
-        priority above) preempts the firmware's busy-polling, never a step. The
-        firmware may run anywhere; it gets what the two leave (docs/realtime.md)."""
+        when not. With it and two or more CPUs, the world on the last one and the bus
+        process on the others, so the bus (one priority above) preempts the firmware's
+        busy-polling, never a step. The firmware may run anywhere; it gets what the two
+        leave. The world's memory is not locked: ``mlockall`` in a process that has
+        mapped pybullet, OpenCV and the rest reads them all in at once (0.15-1 s of
+        disk), and a firmware's first ping timed out behind it (docs/realtime.md)."""
         got = realtime_scheduling(self.cfg.rt_priority)
         if "not permitted" in got:
             self.rd.events.emit("realtime_priority_unavailable", requested=self.cfg.rt_priority)
             return got
         if not got.startswith("SCHED_FIFO"):
             return got
-        if lock_memory():
-            got += ", memory locked"
         cpus = sorted(os.sched_getaffinity(0))
         if len(cpus) >= 2 and self.cfg.pin_cpus:
             self._cpus = set(cpus)
@@ -341,7 +340,6 @@ class Run:
                     os.sched_setaffinity(0, self._cpus)
             except OSError:
                 pass
-            unlock_memory()
             self.scheduler = "normal"
 
     def _on_signal(self, signum, frame) -> None:

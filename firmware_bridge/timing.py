@@ -163,9 +163,10 @@ def realtime_scheduling(priority: int) -> str:
 
 def lock_memory() -> bool:
     """Lock this process's pages in RAM (``mlockall(MCL_CURRENT | MCL_FUTURE)``), so no
-    page it touches in the loop has to be faulted back in: on these machines a kernel
-    reclaimer (DAMON pageout) drops the code pages of idle libraries, and re-reading them
-    stalled a step by milliseconds (docs/realtime.md). False when not permitted."""
+    page it touches in its loop has to be faulted back in: on these machines a kernel
+    reclaimer (DAMON pageout) drops the pages of idle code, and reading them back costs
+    milliseconds (docs/realtime.md). For small processes (the bus): it reads every mapped
+    file in at once. False when not permitted."""
     try:
         import ctypes
 
@@ -173,11 +174,3 @@ def lock_memory() -> bool:
     except (OSError, AttributeError):
         return False
 
-
-def unlock_memory() -> None:
-    try:
-        import ctypes
-
-        ctypes.CDLL(None, use_errno=True).munlockall()
-    except (OSError, AttributeError):
-        pass
