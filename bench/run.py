@@ -18,7 +18,6 @@ terrain's edge, or on SIGINT/SIGTERM, and always leaves a complete run directory
 from __future__ import annotations
 
 import gc
-import math
 import os
 import select
 import signal

@@ -12,7 +12,7 @@ from dynamixel_sdk import COMM_SUCCESS, GroupSyncWrite, PacketHandler, PortHandl
 from firmware_bridge.bus_process import BusProcess
 from firmware_bridge.bus_spec import robot_bus_spec
 from firmware_bridge.errors import TransportError
-from firmware_bridge.servo_io import ContactState, OperatingMode, ServoState
+from firmware_bridge.servo_io import ContactState, OperatingMode
 from firmware_bridge.shared_io import STATE_FIELDS, SharedSeam
 
 ROBOT = "mer_n3_point"

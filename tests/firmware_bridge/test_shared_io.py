@@ -1,7 +1,6 @@
 """The shared-memory seam: commands and states cross it unchanged, and only once."""
 
 import dataclasses
-import math
 
 import numpy as np
 import pytest
