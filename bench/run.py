@@ -167,8 +167,6 @@ class Run:
                                        seed=cfg.seed)
         self.live_image = None
         if cfg.mocap_image_rate:
-            if self.mocap is None:
-                raise MerbenchError("--mocap-image-rate needs mocap (drop --no-mocap)")
             from .mocap.live_image import LiveImagePath
             from .mocap.recorder import RIG_NAME
 
@@ -232,6 +230,12 @@ class Run:
     def execute(self) -> RunResult:
         if self.cfg.wait_for_firmware and self.cfg.firmware:
             firmware_argv(self.cfg.firmware, "PORT")  # a bad command fails before any set-up
+        if self.cfg.mocap_image_rate:
+            from .mocap.live_image import check_rate
+
+            check_rate(self.cfg.mocap_image_rate)
+            if not self.cfg.mocap:
+                raise MerbenchError("--mocap-image-rate needs mocap (drop --no-mocap)")
         self._build()
         cfg = self.cfg
         self.rd.write_meta({

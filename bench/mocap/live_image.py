@@ -95,6 +95,15 @@ def child_main(argv: list[str] | None = None) -> int:
     return 0
 
 
+MAX_RATE_HZ = 30.0   # a frame takes ~0.5 s to render: more only drops frames
+
+
+def check_rate(rate_hz: float) -> None:
+    """A clear error for a frame rate the in-loop image path does not take."""
+    if not 0 < rate_hz <= MAX_RATE_HZ:
+        raise MerbenchError(f"--mocap-image-rate {rate_hz:g}: expected 0 < Hz <= {MAX_RATE_HZ:g}")
+
+
 class LiveImagePath:
     """The parent's side: offer poses at ``rate_hz`` of sim time; see the module docstring.
 
@@ -109,8 +118,7 @@ class LiveImagePath:
     def __init__(self, robot: str, terrain: str, rig_path: str | Path, out_dir: str | Path,
                  rate_hz: float, size: tuple[int, int] = (640, 512), camera: int = 0,
                  seed: int = 0, ready_timeout: float = 60.0):
-        if not 0 < rate_hz <= 30:
-            raise MerbenchError(f"--mocap-image-rate {rate_hz:g}: expected 0 < Hz <= 30")
+        check_rate(rate_hz)
         self.rate_hz = float(rate_hz)
         argv = [sys.executable, "-m", "bench.mocap.live_image", "--robot", str(robot),
                 "--terrain", str(terrain), "--rig", str(rig_path), "--out", str(out_dir),

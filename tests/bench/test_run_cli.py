@@ -12,6 +12,8 @@ from bench.cli import main
     (["--robot", "mer_n99_point"], "unknown robot 'mer_n99_point'"),
     (["--start", "1,2"], "--start 1,2: expected X,Y,YAW"),
     (["--tcp", "127.0.0.1:notaport"], "expected HOST:PORT"),
+    (["--no-mocap", "--mocap-image-rate", "2"], "--mocap-image-rate needs mocap"),
+    (["--mocap-image-rate", "100"], "expected 0 < Hz <= 30"),
 ])
 def test_bad_run_arguments_fail_in_one_line_before_any_output(tmp_path, capsys, args, message):
     out = tmp_path / "run"
