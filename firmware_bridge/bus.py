@@ -134,21 +134,28 @@ class Bus:
             if self.capture is not None:
                 self.capture.write(BusEvent(self._clock(), Direction.DEVICE, out))
 
-    def serve_forever(self, stop: threading.Event | None = None, idle: float = 0.01) -> None:
+    def serve_forever(self, stop: threading.Event | None = None, idle: float = 0.01,
+                      watch: tuple[int, ...] = (),
+                      after: Callable[[list[int]], bool | None] | None = None) -> None:
         """Serve until ``stop`` is set (or KeyboardInterrupt, which propagates).
 
         Args:
-            stop: set from another thread to end the loop.
+            stop: set from another thread (or a signal handler) to end the loop.
             idle: longest wait without traffic, s (the engine's ``tick`` runs at least
                 this often, for the Bus Watchdog; ``stop`` is checked as often).
+            watch: more file descriptors to wake on.
+            after: called after each service with the descriptors that were readable;
+                the loop ends when it returns False.
         """
-        fds = [self.fileno()]
+        fds = [self.fileno(), *watch]
         while stop is None or not stop.is_set():
             now = time.monotonic()
             due = self.next_wakeup()
             wait = idle if due is None else min(idle, max(due - now, 0.0))
-            select.select(fds, [], [], wait)      # µs resolution (poll/epoll: ms)
+            ready, _, _ = select.select(fds, [], [], wait)   # µs resolution (poll/epoll: ms)
             self.service(time.monotonic())
+            if after is not None and after(ready) is False:
+                return
 
     def close(self) -> None:
         """Close the capture and the transport."""

@@ -30,8 +30,8 @@ import select
 import signal
 import subprocess
 import sys
+import threading
 import time
-from pathlib import Path
 from typing import Any
 
 from .errors import MerbenchError, TransportError
@@ -90,8 +90,8 @@ def child_main(argv: list[str] | None = None) -> int:
                     help="serve at this SCHED_FIFO priority when permitted (0: normal)")
     args = ap.parse_args(argv)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    stop = []
-    signal.signal(signal.SIGTERM, lambda *_: stop.append(True))
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
 
     from .bus import Bus
     from .bus_spec import robot_bus_spec
@@ -122,7 +122,7 @@ def child_main(argv: list[str] | None = None) -> int:
 
     buf = bytearray()
     line = None
-    while line is None and not stop:
+    while line is None and not stop.is_set():
         r, _, _ = select.select([0], [], [], 0.5)
         if r:
             line = _read_line(0, buf)
@@ -158,33 +158,32 @@ def child_main(argv: list[str] | None = None) -> int:
     set_timer_slack()
     versions = [-1] * len(slots)
     expired = [False] * len(slots)
-    fds = [bus.fileno(), 0]
-    next_flags = 0.0
+    next_flags = [0.0]
+
+    def after(ready: list[int]) -> bool:
+        """Publish what the firmware changed; False when the parent says stop."""
+        for k, d in slots:
+            v = d.command_version
+            if v != versions[k]:
+                versions[k] = v
+                seam.publish_command(k, d.command)
+        now = time.monotonic()
+        if now >= next_flags[0]:
+            next_flags[0] = now + PUBLISH_FLAGS_S
+            for k, d in slots:
+                e = d.table.get("Bus Watchdog") == -1
+                if e != expired[k]:
+                    expired[k] = e
+                    seam.set_watchdog_expired(k, e)
+            seam.set_bus_counts(bus.requests, engine.replies, engine.errors)
+        if 0 in ready:
+            line = _read_line(0, buf)
+            if line is not None and (not line.strip() or json.loads(line).get("stop")):
+                return False
+        return True
+
     try:
-        while not stop:
-            now = time.monotonic()
-            due = bus.next_wakeup()                # a little early: select() wakes late
-            wait = IDLE_S if due is None else min(IDLE_S, max(due - now, 0.0))
-            r, _, _ = select.select(fds, [], [], wait)
-            if 0 in r:
-                line = _read_line(0, buf)
-                if line is not None and (not line.strip() or json.loads(line).get("stop")):
-                    break
-            now = time.monotonic()
-            bus.service(now)
-            for k, d in slots:                   # publish what the firmware changed
-                v = d.command_version
-                if v != versions[k]:
-                    versions[k] = v
-                    seam.publish_command(k, d.command)
-            if now >= next_flags:
-                next_flags = now + PUBLISH_FLAGS_S
-                for k, d in slots:
-                    e = d.table.get("Bus Watchdog") == -1
-                    if e != expired[k]:
-                        expired[k] = e
-                        seam.set_watchdog_expired(k, e)
-                seam.set_bus_counts(bus.requests, engine.replies, engine.errors)
+        bus.serve_forever(stop, idle=IDLE_S, watch=(0,), after=after)
         # last replies still due go out before the port closes
         end = time.monotonic() + 0.05
         while bus.next_deadline() is not None and time.monotonic() < end:
@@ -215,11 +214,8 @@ class BusProcess:
                 "--transport", transport, "--timing", timing, "--rt-priority", str(rt_priority)]
         if ignore_baud:
             argv.append("--ignore-baud")
-        env = dict(os.environ)
-        root = str(Path(__file__).resolve().parents[1])
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     env=env, text=True, bufsize=1)
+                                     text=True, bufsize=1)
         self.stats: dict[str, Any] = {}
         msg = self._message(ready_timeout)
         if msg is None or "error" in msg:
