@@ -124,13 +124,10 @@ class LiveImagePath:
                 "--terrain", str(terrain), "--rig", str(rig_path), "--out", str(out_dir),
                 "--rate", f"{rate_hz:g}", "--size", f"{size[0]}x{size[1]}",
                 "--camera", str(camera), "--seed", str(seed)]
-        env = dict(os.environ)
-        root = str(Path(__file__).resolve().parents[2])
-        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         self.log_path = Path(out_dir) / "mocap_image.log"
         self._log = open(self.log_path, "w")
         self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=self._log, env=env)
+                                     stderr=self._log)
         self._out = self.proc.stdout.fileno()
         r, _, _ = select.select([self._out], [], [], ready_timeout)
         if not r or os.read(self._out, 1) != b"R":
@@ -141,7 +138,6 @@ class LiveImagePath:
         self.offered = self.dropped = 0
         self._busy = False
         self._next: float | None = None
-        self._tail = b""
 
     def maybe_offer(self, t: float, head_position, head_quaternion, joint_angles) -> bool:
         """Offer the pose at sim time ``t`` s if a frame is due; never blocks. Returns
@@ -152,15 +148,9 @@ class LiveImagePath:
             return False
         while self._next <= t + 1e-9:
             self._next += 1.0 / self.rate_hz
-        if self._busy:
-            r, _, _ = select.select([self._out], [], [], 0)
-            if r:
-                got = os.read(self._out, 4096)
-                self._tail += got
-                self._busy = not got.endswith(b".") if got else True
-                if not got:             # the child died: stop offering
-                    self.dropped += 1
-                    return False
+        if self._busy and select.select([self._out], [], [], 0)[0]:
+            # one "." a finished frame; b"" when the child died (poll() below says so)
+            self._busy = not os.read(self._out, 4096)
         if self._busy or self.proc.poll() is not None:
             self.dropped += 1
             return False
@@ -184,7 +174,7 @@ class LiveImagePath:
             self.proc.kill()
             out, _ = self.proc.communicate()
         self._log.close()
-        text = (self._tail + (out or b"")).decode(errors="replace")
+        text = (out or b"").decode(errors="replace")
         summary: dict[str, Any] = {}
         for line in text.splitlines():
             if line.startswith("{"):
