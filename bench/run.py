@@ -99,6 +99,42 @@ class RunResult:
     exit_code: int
 
 
+def place_realtime(priority: int, bus: BusProcess, pin: bool = True) -> tuple[str, set[int] | None]:
+    """Put this process (the world loop; not the firmware, which keeps normal
+    scheduling) at SCHED_FIFO ``priority`` when permitted. With it, ``pin`` and two or
+    more CPUs: the world on the last CPU and the bus process on the others, so the bus
+    (one priority above) preempts the firmware's busy-polling, never a step; the
+    firmware runs anywhere and gets what the two leave. The world's memory is not
+    locked: ``mlockall`` in a process that has mapped pybullet, OpenCV and the rest
+    reads them all in at once (0.15-1 s of disk), and a firmware's first ping timed out
+    behind it (docs/realtime.md).
+
+    Returns:
+        what was got (e.g. "SCHED_FIFO 50, world on CPU 1, bus on 0"), and the CPUs to
+        give back in ``restore_scheduling`` (None when not pinned).
+    """
+    got = realtime_scheduling(priority)
+    cpus = sorted(os.sched_getaffinity(0))
+    if not got.startswith("SCHED_FIFO") or not pin or len(cpus) < 2:
+        return got, None
+    try:
+        os.sched_setaffinity(0, {cpus[-1]})
+        bus.pin(set(cpus[:-1]))
+    except OSError as e:
+        return f"{got}, not pinned ({e})", set(cpus)
+    return f"{got}, world on CPU {cpus[-1]}, bus on {','.join(map(str, cpus[:-1]))}", set(cpus)
+
+
+def restore_scheduling(cpus: set[int] | None) -> None:
+    """Back to normal scheduling (and the given CPUs) after ``place_realtime``."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        if cpus:
+            os.sched_setaffinity(0, cpus)
+    except OSError:
+        pass
+
+
 class _Stop(Exception):
     pass
 
@@ -310,39 +346,15 @@ class Run:
         return RunResult(self.rd.path, summary, code)
 
     def _realtime_scheduling(self) -> str:
-        """Run the world loop (not the firmware: it is started first, and keeps normal
-        scheduling) at SCHED_FIFO ``rt_priority`` when permitted, said in the events
-        when not. With it and two or more CPUs, the world on the last one and the bus
-        process on the others, so the bus (one priority above) preempts the firmware's
-        busy-polling, never a step. The firmware may run anywhere; it gets what the two
-        leave. The world's memory is not locked: ``mlockall`` in a process that has
-        mapped pybullet, OpenCV and the rest reads them all in at once (0.15-1 s of
-        disk), and a firmware's first ping timed out behind it (docs/realtime.md)."""
-        got = realtime_scheduling(self.cfg.rt_priority)
+        """``place_realtime`` for this run, said in the events when not permitted."""
+        got, self._cpus = place_realtime(self.cfg.rt_priority, self.bus, self.cfg.pin_cpus)
         if "not permitted" in got:
             self.rd.events.emit("realtime_priority_unavailable", requested=self.cfg.rt_priority)
-            return got
-        if not got.startswith("SCHED_FIFO"):
-            return got
-        cpus = sorted(os.sched_getaffinity(0))
-        if len(cpus) >= 2 and self.cfg.pin_cpus:
-            self._cpus = set(cpus)
-            try:
-                os.sched_setaffinity(0, {cpus[-1]})
-                self.bus.pin(set(cpus[:-1]))
-                got += f", world on CPU {cpus[-1]}, bus on {','.join(map(str, cpus[:-1]))}"
-            except OSError as e:
-                self.rd.events.emit("cpu_pinning_failed", reason=str(e))
         return got
 
     def _restore_scheduling(self) -> None:
         if getattr(self, "scheduler", "normal").startswith("SCHED_FIFO"):
-            try:
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-                if getattr(self, "_cpus", None):
-                    os.sched_setaffinity(0, self._cpus)
-            except OSError:
-                pass
+            restore_scheduling(self._cpus)
             self.scheduler = "normal"
 
     def _on_signal(self, signum, frame) -> None:

@@ -256,22 +256,23 @@ def serve(timing: str, physics_hz: float | None, n_iter: int, baud: int,
     return result, stats
 
 
-def serve_split(timing: str, physics_hz: float, n_iter: int) -> tuple[dict, dict]:
+def serve_split(timing: str, physics_hz: float, n_iter: int,
+                mode: str = "fifo-pin") -> tuple[dict, dict]:
     """The deployed arrangement (``merbench run``): the bus in its own process
     (``BusProcess``), the world (the default MER on rg032, its servo model feeding the
     states the client reads) stepping in real time in this one, joined by the seam;
-    both at the run's scheduling (SCHED_FIFO 50 / 51, the world on its own CPU, when
-    permitted). The client reads the robot's own servo IDs."""
+    both at the run's scheduling (``mode`` "fifo-pin": SCHED_FIFO 50 / 51, the world on
+    its own CPU, when permitted; "fifo": not pinned; "normal"). The client reads the
+    robot's own servo IDs."""
     from bench.pacer import Pacer
     from bench.robot import load_robot
+    from bench.run import place_realtime, restore_scheduling
     from bench.terrain import load_terrain
     from bench.world import PhysicsSettings, World
     from firmware_bridge.bus_process import BusProcess
     from firmware_bridge.shared_io import SharedSeam
-    from firmware_bridge.timing import lock_memory, realtime_scheduling
 
     robot = load_robot("mer_n6_point")
-    mode = os.environ.get("SPLIT_SCHED", "fifo-pin")
     bus = BusProcess("mer_n6_point", "pty://", timing=timing,
                      rt_priority=51 if mode.startswith("fifo") else 0)
     world = World(robot, load_terrain("rg032"),
@@ -280,13 +281,7 @@ def serve_split(timing: str, physics_hz: float, n_iter: int) -> tuple[dict, dict
     world.attach_seam(seam)
     bus.serve(seam.path, list(world.servo_ids), robot.hub_id, None, time.monotonic())
     seam.unlink()
-    cpus = sorted(os.sched_getaffinity(0))
-    sched = realtime_scheduling(50 if mode.startswith("fifo") else 0)
-    if sched.startswith("SCHED_FIFO"):
-        lock_memory()
-        if len(cpus) > 1 and mode == "fifo-pin":
-            os.sched_setaffinity(0, {cpus[-1]})
-            bus.pin(set(cpus[:-1]))
+    sched, cpus = place_realtime(50 if mode.startswith("fifo") else 0, bus, pin=mode == "fifo-pin")
     child, out_name = _run_client(bus.port, n_iter, bus.baud, ids=list(world.servo_ids))
     pacer = Pacer(world.dt, realtime=True, tolerance=0.002, max_lag=0.25)
     pacer.start(time.monotonic())
@@ -302,8 +297,7 @@ def serve_split(timing: str, physics_hz: float, n_iter: int) -> tuple[dict, dict
             world.step()
             step_time += time.perf_counter() - a
     finally:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        os.sched_setaffinity(0, set(cpus))
+        restore_scheduling(cpus)
         bus.stop()
         seam.close()
         world.close()
@@ -318,6 +312,9 @@ def main() -> None:
     ap.add_argument("--physics-hz", type=float, default=500.0, help="0: no physics runs")
     ap.add_argument("--baud", type=int, default=1_000_000)
     ap.add_argument("--only", choices=("fast", "wire"), help="run one timing mode only")
+    ap.add_argument("--split-scheduling", choices=("fifo-pin", "fifo", "normal"),
+                    default="fifo-pin", help="scheduling of the '500 sep' rows (default: "
+                    "merbench run's, fifo-pin)")
     ap.add_argument("--client", metavar="PTY", help=argparse.SUPPRESS)
     ap.add_argument("--out", help=argparse.SUPPRESS)
     ap.add_argument("--ids", help=argparse.SUPPRESS)
@@ -357,7 +354,7 @@ def main() -> None:
         if timing.startswith("floor"):
             result, stats = floor(args.n, args.baud, paced=timing == "floor-w"), {}
         elif hz and hz < 0:
-            result, stats = serve_split(timing, -hz, args.n)
+            result, stats = serve_split(timing, -hz, args.n, args.split_scheduling)
         else:
             result, stats = serve(timing, hz, args.n, args.baud, wake_lead)
         for case, n in CASES:
