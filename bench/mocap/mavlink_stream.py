@@ -5,7 +5,10 @@ NED, see ``frames``) and optionally ODOMETRY (frame LOCAL_NED, child BODY_FRD, e
 MOCAP, velocities unknown = NaN), at ``rate_hz``; HEARTBEAT at 1 Hz. Every packet sent or
 received goes to the optional ``.tlog``.
 
-The socket is bound to an ephemeral loopback port (or ``bind``); whatever the firmware
+The socket is bound to an ephemeral loopback port (or ``bind``), unless the user names
+a receiver off this machine: then to the address of the interface that reaches it (a
+socket bound to loopback cannot send off the machine; Linux refuses with EINVAL), never
+to every interface. Whatever the firmware
 sends back to it (its telemetry) is read by ``poll()`` and logged too. A firmware that
 opens ``udpin:127.0.0.1:PORT`` (pymavlink) hears our HEARTBEAT first and so replies to
 this socket, the usual MAVLink GCS pattern.
@@ -20,6 +23,7 @@ the usual vehicle's (the reference firmware's).
 
 from __future__ import annotations
 
+import ipaddress
 import math
 import socket
 import time as _time
@@ -50,6 +54,25 @@ def parse_address(address: str, allow_any_port: bool = False) -> tuple[str, int]
     return host, int(port)
 
 
+def source_address(target: tuple[str, int]) -> str:
+    """The local address to send to ``target`` from: loopback when ``target`` is on this
+    machine, else the address of the interface the kernel routes it through."""
+    try:
+        host = socket.gethostbyname(target[0])
+    except OSError as e:
+        raise MerbenchError(f"MAVLink address {target[0]}: cannot resolve: {e}") from None
+    if ipaddress.ip_address(host).is_loopback:
+        return "127.0.0.1"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.connect((host, target[1]))     # a UDP connect sends nothing
+        except OSError as e:
+            raise MerbenchError(f"MAVLink address {target[0]}: no route: {e.strerror}") from None
+        local = probe.getsockname()[0]
+    # an address of this machine's own is reached over loopback
+    return "127.0.0.1" if local == host else local
+
+
 class MavlinkMocapStream:
     """Sends mocap poses to ``address`` over UDP.
 
@@ -60,7 +83,8 @@ class MavlinkMocapStream:
         tlog: a TlogWriter recording every packet, or None.
         system_id, component_id: our MAVLink identity (default ``MOCAP_SYSTEM_ID`` and
             MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY).
-        bind: local ``host:port`` to bind (default loopback, ephemeral port).
+        bind: local ``host:port`` to bind (default: an ephemeral port on loopback, or on
+            the interface that reaches ``address`` when that is off this machine).
         also_to: more receivers (``host:port``) of every message.
     """
 
@@ -68,7 +92,7 @@ class MavlinkMocapStream:
                  odometry: bool = False, tlog: TlogWriter | None = None,
                  system_id: int = MOCAP_SYSTEM_ID,
                  component_id: int = mavlink2.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY,
-                 bind: str = "127.0.0.1:0", also_to: tuple[str, ...] = ()):
+                 bind: str | None = None, also_to: tuple[str, ...] = ()):
         if not rate_hz > 0:
             raise MerbenchError("MAVLink mocap rate must be positive")
         self.target = parse_address(address)
@@ -78,6 +102,9 @@ class MavlinkMocapStream:
         self.tlog = tlog
         self.mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
+        self.unsent = 0     # datagrams the kernel refused (no receiver, no route)
+        if bind is None:
+            bind = f"{source_address(self.target)}:0"
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.bind(parse_address(bind, allow_any_port=True))
@@ -95,7 +122,7 @@ class MavlinkMocapStream:
             try:
                 self.sock.sendto(buf, target)
             except OSError:
-                pass  # nobody listening (ICMP unreachable) must not stop a run
+                self.unsent += 1  # nobody listening (ICMP unreachable) must not stop a run
         if self.tlog is not None:
             self.tlog.write(buf)
         self.sent += 1
