@@ -22,6 +22,7 @@ import csv
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import time
@@ -123,16 +124,29 @@ class RunDirectory:
             while self.path.exists():
                 n += 1
                 self.path = Path(root) / f"{stamp}-{label}-{n}"
-        try:
-            self.path.mkdir(parents=True, exist_ok=path is not None)
-        except OSError as e:
-            raise MerbenchError(f"cannot create run directory {self.path}: {e.strerror}") from None
         self.flush_interval = flush_interval
         self._logs: dict[str, CsvLog] = {}
         self._last_flush = time.monotonic()
-        self.events = EventLog(self.path / "events.jsonl")
         self.summary: dict[str, Any] = {"status": "running", "interrupted": True}
-        self.write_summary()
+        # A new directory appears whole, with its summary: made under a temporary name
+        # and renamed, so a kill at any moment leaves none or one that says "running".
+        final = self.path
+        fresh = not final.exists()
+        if fresh:
+            self.path = final.with_name(f".{final.name}.{os.getpid()}.part")
+        try:
+            self.path.mkdir(parents=True, exist_ok=not fresh)
+            self.events = EventLog(self.path / "events.jsonl")
+            self.write_summary()
+            if fresh:
+                os.rename(self.path, final)
+        except OSError as e:
+            raise MerbenchError(f"cannot create run directory {final}: {e.strerror}") from None
+        finally:
+            if self.path != final and self.path.exists():
+                shutil.rmtree(self.path, ignore_errors=True)
+        self.path = final
+        self.events.path = final / "events.jsonl"
 
     # -- files -------------------------------------------------------------------
     def file(self, name: str) -> Path:

@@ -137,6 +137,11 @@ class Clock(ABC):
         print (none for the wall clock: any firmware just opens the port)."""
         return []
 
+    def leftovers(self) -> list[Path]:
+        """Files the clock made that a killed run would leave (``bench.run.reaper``
+        removes them); valid after ``bind``."""
+        return []
+
     def release(self) -> None:
         """The firmware hung: let it run on real time from now on (so it can be stopped)."""
 

@@ -77,6 +77,9 @@ class LockstepClock(Clock):
         self._dt_ns = int(round(world.dt * 1e9))
         self._poll_every = max(1, int(round(POLL_S / world.dt)))
 
+    def leftovers(self) -> list[Path]:
+        return [self.channel.path] if self.channel is not None else []
+
     def firmware_env(self) -> dict[str, str]:
         return self.channel.env()
 

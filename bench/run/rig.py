@@ -148,6 +148,16 @@ class Rig:
         self.firmware.start()
         return self.firmware
 
+    def leftovers(self) -> list[tuple[Path, str | None]]:
+        """(path, symlink target or None) of what a killed run would leave: a pty link
+        and its lock file made in the world's process (a bus process removes its own
+        when its stdin closes)."""
+        t = getattr(self.bus, "transport", None) if self.clock.bus_in_world else None
+        link = getattr(t, "link", None)
+        if link is None:
+            return []
+        return [(link, t.slave_path), (t.lock_path, None)]
+
     # -- what the run watches -----------------------------------------------------------
     def bus_alive(self) -> bool:
         return self.bus.alive()

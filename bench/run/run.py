@@ -45,6 +45,7 @@ from .loop import RunLoop
 from .machine import StealWatch
 from .outcome import Outcome, outcome
 from .realtime import place_realtime, restore_scheduling
+from .reaper import Reaper
 from .recorders import (ContactRecorder, LiveImageRecorder, MocapRecorder, Recorder,
                         ServoRecorder, TruthRecorder)
 from .rig import Rig, physics_settings
@@ -84,6 +85,7 @@ class Run:
         self._cpus: set[int] | None = None
         self._first_check = False
         self.outcome: Outcome | None = None
+        self.reaper: Reaper | None = None
 
     # -- set-up -------------------------------------------------------------------------
     def _build(self) -> None:
@@ -168,8 +170,18 @@ class Run:
         self.cfg.check()
         self._build()
         cfg, rig = self.cfg, self.rig
-        self._write_meta()
-        self._open_recorders()
+        try:
+            self._watch_leftovers()
+            self._write_meta()
+            self._open_recorders()
+        except BaseException:   # e.g. a full disk: nothing of the rig may be left running
+            try:
+                self.clock.close()
+                rig.close()
+            finally:
+                if self.reaper is not None:
+                    self.reaper.done()
+            raise
         self.rules = StopRules(duration=cfg.duration, distance=cfg.distance,
                                extent=rig.field.extent if cfg.stop_at_edge and rig.field.length > 0
                                else None)
@@ -199,6 +211,7 @@ class Run:
                 self.firmware = rig.start_firmware(self._firmware_command(),
                                                    self.rd.file("firmware.log"),
                                                    env=self.clock.firmware_env())
+                self.reaper.watch_group(self.firmware.pid)
                 self.rd.events.emit("firmware_start", pid=self.firmware.pid,
                                     argv=self.firmware.argv)
                 self.clock.firmware_started(self.firmware.pid)
@@ -226,12 +239,25 @@ class Run:
             try:
                 summary = self._finish()
             finally:
+                self.reaper.done()
                 gc.unfreeze()
                 if self._blas is not None:
                     self._blas.restore_original_limits()
                 for s, h in old.items():
                     signal.signal(s, h)
         return RunResult(self.rd.path, summary, int(self.outcome.code))
+
+    def _watch_leftovers(self) -> None:
+        """Start the reaper: should this process be killed outright, it stops the
+        firmware and removes the clock's channel and the pty link."""
+        self.reaper = Reaper()
+        for path in self.clock.leftovers():
+            self.reaper.remove(path)
+        for path, target in self.rig.leftovers():
+            if target is None:
+                self.reaper.remove(path)
+            else:
+                self.reaper.remove_link(path, target)
 
     def _on_signal(self, signum, frame) -> None:
         self.stop = Stop(StopReason.INTERRUPTED, self.rig.world.time)

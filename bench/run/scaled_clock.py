@@ -60,6 +60,9 @@ class ScaledClock(Clock):
                 "  merbench attach -- YOUR_FIRMWARE ... {port}",
                 f"(attach file: {self._attach_files[0]})"]
 
+    def leftovers(self) -> list[Path]:
+        return [self.channel.path] if self.channel is not None else []
+
     def firmware_env(self) -> dict[str, str]:
         return self.channel.env()
 

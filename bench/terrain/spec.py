@@ -38,6 +38,8 @@ from .stepfield import BLOCK_SIDE, METHODS, Stepfield, generate, params_from_cm,
 
 CANONICAL = ("flat", "rg017", "rg032")
 _CM = 0.01
+MAX_BLOCKS = 1_000_000      # a generated field: 100 x 100 m of 10 cm blocks
+MAX_LEVELS = 100_000        # height levels of a generator
 
 
 def read_spec(path: str | Path) -> Stepfield:
@@ -70,11 +72,25 @@ def read_spec(path: str | Path) -> Stepfield:
             params = params_from_cm(block_side_cm=side_cm, **values)
         except MerbenchError as e:
             raise SpecError(f"{path}: generator: {e}") from None
+        # a generator is a few arrays of these sizes: bound them, so a typo cannot ask
+        # for terabytes
+        if params.rows * params.cols > MAX_BLOCKS:
+            raise g.fail("length_cm", f"{params.rows} x {params.cols} blocks with width_cm "
+                                      f"{values['width_cm']:g}: more than {MAX_BLOCKS:g}")
+        levels = (values["max_cm"] - values["min_cm"]) / values["increment_cm"]
+        if levels > MAX_LEVELS:
+            raise g.fail("increment_cm", f"{values['increment_cm']:g} cm makes {levels:.3g} "
+                                         f"height levels from min_cm to max_cm; at most "
+                                         f"{MAX_LEVELS:g}")
         g.finish()
     r.table("measured", default={})  # informational; recomputed on use
     r.finish()
     if heights:
-        grid = read_csv(path.parent / heights)
+        grid_path = path.parent / heights
+        if not grid_path.is_file():      # the spec's fault, so the spec's field is named
+            raise SpecError(f"{path}: heights: no such height grid file {heights!r} "
+                            f"(looked for {grid_path})")
+        grid = read_csv(grid_path)
         if params is not None and grid.shape != (params.rows, params.cols):
             raise SpecError(f"{path}: heights: {heights} is {grid.shape[0]} x {grid.shape[1]} "
                             f"blocks but the generator makes {params.rows} x {params.cols}")
@@ -82,7 +98,10 @@ def read_spec(path: str | Path) -> Stepfield:
                          source=str(path))
     if params is None:
         raise SpecError(f"{path}: heights: is required when there is no [generator] table")
-    return generate(params, name=name)
+    try:
+        return generate(params, name=name)
+    except MerbenchError as e:      # e.g. mean_cm and sd_cm put no height in range
+        raise SpecError(f"{path}: generator: {e}") from None
 
 
 def spec_text(stepfield: Stepfield, heights_file: str | None, description: str = "") -> str:

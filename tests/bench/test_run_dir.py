@@ -88,7 +88,9 @@ def test_firmware_stop_escalates_to_sigkill(tmp_path):
         f"{sys.executable} -c 'import signal,time,sys; signal.signal(signal.SIGTERM, signal.SIG_IGN); "
         f"print(sys.argv[1], flush=True); time.sleep(30)' {{port}}", "/dev/ttyFAKE", tmp_path / "f.log")
     fw.start()
-    time.sleep(0.3)
+    end = time.monotonic() + 30         # it prints once SIGTERM is ignored (a loaded
+    while "/dev/ttyFAKE" not in fw.tail() and time.monotonic() < end:   # machine is slow)
+        time.sleep(0.05)
     assert fw.poll() is None
     code = fw.stop(grace=0.3)
     assert code == -signal.SIGKILL and describe_exit(code) == "killed by SIGKILL"
