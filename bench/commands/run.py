@@ -47,6 +47,14 @@ def _add_world_args(p: argparse.ArgumentParser) -> None:
                         "(the reference firmware gets its own copy on a port of its own)")
     p.add_argument("--mavlink-odometry", action="store_true",
                    help="with --mavlink, also send ODOMETRY (frame LOCAL_NED, estimator MOCAP)")
+    p.add_argument("--natnet", nargs="?", const="127.0.0.1:1510", default=None, metavar="ADDR",
+                   help="serve the mocap over NatNet as Motive does (bitstream 4.1): the command "
+                        "port at ADDR = HOST[:PORT] (default 127.0.0.1:1510), data on PORT + 1; "
+                        "unicast unless --natnet-multicast")
+    p.add_argument("--natnet-multicast", nargs="?", const="239.255.42.99", default=None,
+                   metavar="GROUP",
+                   help="with --natnet, send the frames to this multicast group (default "
+                        "239.255.42.99, Motive's) instead of to each connected client")
     p.add_argument("--no-pin", action="store_true",
                    help="with SCHED_FIFO, do not pin the world to its own CPU")
     p.add_argument("--rt-priority", type=int, default=50, metavar="N",
@@ -111,7 +119,8 @@ def _config(args, **kw):
         friction=args.friction, progress=not args.quiet, plots=not args.no_plots, mocap=not args.no_mocap,
         rt_priority=args.rt_priority, pin_cpus=not args.no_pin, mocap_rate=args.mocap_rate, mocap_noise_px=args.mocap_noise,
         mocap_image_rate=args.mocap_image_rate, mavlink=args.mavlink,
-        mavlink_odometry=args.mavlink_odometry, clock=args.clock,
+        mavlink_odometry=args.mavlink_odometry, natnet=args.natnet,
+        natnet_multicast=args.natnet_multicast, clock=args.clock,
         cpu_scale=args.cpu_scale, watchdog_s=args.watchdog, **kw)
 
 
@@ -148,6 +157,12 @@ def _print_summary(res) -> None:
             lines.append(f"mocap view      the head left the cameras' view at {first['t']:.2f} s "
                          f"(x {100 * first['x']:.0f} cm, y {100 * first['y']:.0f} cm) and was out "
                          f"of it {m['out_of_view_s']:.1f} s (no mocap there)")
+    nat = (m or {}).get("natnet")
+    if nat:
+        how = f"multicast {nat['multicast']}:{nat['data_port']}" if nat["multicast"] else \
+            f"unicast to {nat['clients']} client(s)"
+        lines.append(f"natnet          {nat['frames_sent']} frames served at {nat['address']} "
+                     f"(NatNet {nat['natnet_version']}), {how}")
     mi = s.get("mocap_image")
     if mi:
         if "error_rms_m" in mi:
@@ -182,6 +197,17 @@ def _limit(flag: str, value: float) -> float | None:
     return value if value > 0 else None
 
 
+def _natnet_line(cfg) -> str:
+    """Where the NatNet server listens (a second line after the port), or ""."""
+    if cfg.natnet is None:
+        return ""
+    from ..mocap.natnet_stream import parse_natnet_address
+
+    host, port = parse_natnet_address(cfg.natnet)
+    mode = f"multicast {cfg.natnet_multicast}" if cfg.natnet_multicast else "unicast"
+    return f"\nnatnet: command {host}:{port}, data {host}:{port + 1} ({mode})"
+
+
 def cmd_run(args) -> int:
     from ..run import Run
 
@@ -190,7 +216,8 @@ def cmd_run(args) -> int:
                   duration=_limit("--duration", args.duration),
                   distance=_limit("--distance", args.distance),
                   stop_at_edge=not args.no_edge_stop)
-    res = Run(cfg, on_ready=lambda port: print(f"bench port: {port}", flush=True)).execute()
+    res = Run(cfg, on_ready=lambda port: print(f"bench port: {port}{_natnet_line(cfg)}",
+                                               flush=True)).execute()
     _print_summary(res)
     return res.exit_code
 
@@ -201,7 +228,8 @@ def cmd_serve(args) -> int:
     cfg = _config(args, wait_for_firmware=False, duration=None, distance=None, stop_at_edge=False)
 
     def ready(port: str) -> None:
-        print(f"bench port: {port}\nwaiting for a firmware; Ctrl-C to stop", flush=True)
+        print(f"bench port: {port}{_natnet_line(cfg)}\nwaiting for a firmware; Ctrl-C to stop",
+              flush=True)
 
     res = Run(cfg, on_ready=ready).execute()
     _print_summary(res)

@@ -16,7 +16,7 @@ import numpy as np
 from .markers import MarkerSet
 from .occlusion import line_of_sight
 from .rig import Rig
-from .triangulate import triangulate
+from .triangulate import ray_residuals, triangulate
 
 
 @dataclass
@@ -98,6 +98,12 @@ class FastPath:
         """(m, 3) triangulated positions (NaN where seen by fewer than two cameras)."""
         norm = (pixels - self._cxy[:, None, :]) / self._f[:, None, :]
         return triangulate(self._ext, norm, seen)
+
+    def residuals(self, frame: MocapFrame) -> np.ndarray:
+        """(m,) each marker's residual (mean distance of its rays from it), m; NaN where
+        missing."""
+        norm = (frame.pixels - self._cxy[:, None, :]) / self._f[:, None, :]
+        return ray_residuals(self._rot, self._centres, norm, frame.seen, frame.positions)
 
     def capture(self, world: np.ndarray, time: float = 0.0) -> MocapFrame:
         """Track markers at true world positions ``world`` (m, 3) m at ``time`` s."""

@@ -21,8 +21,6 @@ the usual vehicle's (the reference firmware's).
 from __future__ import annotations
 
 import math
-import socket
-import time as _time
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -30,6 +28,7 @@ from firmware_bridge.errors import MerbenchError
 
 from .frames import to_ned
 from .tlog import TlogWriter
+from .udp import bound_udp_socket, drain, parse_host_port
 
 DEFAULT_ADDRESS = "127.0.0.1:14550"
 MOCAP_SYSTEM_ID = 200
@@ -43,11 +42,7 @@ def parse_address(address: str, allow_any_port: bool = False) -> tuple[str, int]
     for prefix in ("udpout:", "udp:"):
         if address.startswith(prefix):
             address = address[len(prefix):]
-    host, sep, port = address.rpartition(":")
-    lo = 0 if allow_any_port else 1
-    if not sep or not host or not port.isdigit() or not lo <= int(port) < 65536:
-        raise MerbenchError(f"bad MAVLink UDP address {address!r}, expected HOST:PORT")
-    return host, int(port)
+    return parse_host_port(address, "MAVLink UDP", allow_any_port=allow_any_port)
 
 
 class MavlinkMocapStream:
@@ -78,13 +73,7 @@ class MavlinkMocapStream:
         self.tlog = tlog
         self.mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.mav.robust_parsing = True
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self.sock.bind(parse_address(bind, allow_any_port=True))
-        except OSError as e:
-            self.sock.close()
-            raise MerbenchError(f"cannot bind MAVLink socket {bind}: {e.strerror}") from None
-        self.sock.setblocking(False)
+        self.sock = bound_udp_socket(*parse_address(bind, allow_any_port=True), "MAVLink")
         self._next_pose = -math.inf
         self._next_heartbeat = -math.inf
         self.sent = 0
@@ -138,19 +127,14 @@ class MavlinkMocapStream:
     def poll(self) -> list:
         """Read (without blocking) what was sent to our socket; log it; return messages."""
         msgs = []
-        while True:
-            try:
-                data, _ = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return msgs
-            except OSError:
-                return msgs
+        for data, _ in drain(self.sock):
             if self.tlog is not None:
                 self.tlog.write(data)
             try:
                 msgs.extend(self.mav.parse_buffer(data) or [])
             except mavlink2.MAVError:
                 pass
+        return msgs
 
     @property
     def local_address(self) -> tuple[str, int]:

@@ -111,7 +111,8 @@ class MotiveCsvWriter:
 
     # -- frames -----------------------------------------------------------------------
     def write_frame(self, time_s: float, markers: np.ndarray,
-                    rigid_body: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                    rigid_body: tuple[np.ndarray, np.ndarray] | None = None,
+                    frame: int | None = None) -> None:
         """Append one frame.
 
         Args:
@@ -119,8 +120,9 @@ class MotiveCsvWriter:
             markers: (m, 3) world positions, m, NaN rows for missing markers.
             rigid_body: (position (3,), quaternion xyzw (4,)) in the world, or None when
                 not tracked this frame.
+            frame: its frame number (default: the rows written so far).
         """
-        row = [str(self.frames), f"{time_s:.6f}"]
+        row = [str(self.frames if frame is None else int(frame)), f"{time_s:.6f}"]
         if self.rigid_body is not None:
             if rigid_body is None:
                 row += [""] * 7

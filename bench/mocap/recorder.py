@@ -23,6 +23,7 @@ from .fast_path import FastPath, MocapFrame
 from .markers import MarkerSet
 from .mavlink_stream import DEFAULT_ADDRESS, MavlinkMocapStream
 from .motive_csv import MotiveCsvWriter
+from .natnet_stream import NatNetConfig, NatNetMocapStream
 from .rig import Rig, rig_to_toml, views_count
 from .tlog import TlogWriter
 
@@ -96,13 +97,17 @@ class MocapRecorder:
         up: Motive CSV up axis, "y" or "z".
         tlog: a shared TlogWriter to record into (default: own ``mavlink.tlog`` when
             streaming).
+        natnet: serve the frames over NatNet (a NatNetConfig, or the command address
+            ``host[:port]``), or None.
+        asset_name: the NatNet marker set of the markers off the rigid body (the robot).
     """
 
     def __init__(self, rig: Rig, robot_spec: Any, world: Any, out_dir: str | Path,
                  rate_hz: float | None = None, noise_px: float | None = None,
                  mavlink: MavlinkConfig | str | None = None, seed: int = 0, up: str = "y",
                  tlog: TlogWriter | None = None, dropout: float = 0.0,
-                 on_view_change=None):
+                 on_view_change=None, natnet: NatNetConfig | str | None = None,
+                 asset_name: str = "robot"):
         changes = {k: v for k, v in (("rate_hz", rate_hz), ("noise_px", noise_px))
                    if v is not None}
         self.rig = rig.with_settings(**changes) if changes else rig
@@ -111,6 +116,11 @@ class MocapRecorder:
                         MarkerSet.from_spec(robot_spec.markers, list(world.link_names)))
         self.fast = FastPath(self.rig, self.markers, world.client,
                              np.random.default_rng(seed), dropout=dropout)
+        if isinstance(natnet, str):
+            natnet = NatNetConfig(natnet)
+        # first: a busy port fails before any file is opened
+        self.natnet = (NatNetMocapStream(self.markers, natnet, asset_name, up)
+                       if natnet is not None else None)
         self.out_dir = Path(out_dir)
         # the rig used, so `merbench mocap render` replays through the same cameras
         (self.out_dir / RIG_NAME).write_text(rig_to_toml(self.rig))
@@ -148,7 +158,10 @@ class MocapRecorder:
         pos, quat = self.world.link_poses()
         truth = self.markers.world_positions(pos, quat)
         frame = self.fast.capture(truth, sim_time)
+        number = self.csv.frames
         self.csv.write_frame(sim_time, frame.positions, frame.rigid_body)
+        if self.natnet is not None:
+            self.natnet.update(number, sim_time, frame, self.fast.residuals(frame))
         body_truth = None
         if len(self.markers.rigid_body):
             body_truth = np.asarray(pos)[self.markers.link_rows[self.markers.rigid_body[0]]]
@@ -191,6 +204,8 @@ class MocapRecorder:
         self.csv.close()
         if self.stream is not None:
             self.stream.close()
+        if self.natnet is not None:
+            self.natnet.close()
         if self._own_tlog and self.tlog is not None:
             self.tlog.close()
         out = self.stats.summary()
@@ -201,6 +216,8 @@ class MocapRecorder:
         if self.stream is not None:
             out["tlog"] = TLOG_NAME if self._own_tlog else str(self.tlog.path)
             out["mavlink_sent"] = self.stream.sent
+        if self.natnet is not None:
+            out["natnet"] = self.natnet.summary()
         return out
 
 

@@ -41,3 +41,29 @@ def triangulate(extrinsics: np.ndarray, normalized: np.ndarray,
     m4 = np.einsum("kri,krj->kij", a, a)
     out[ok] = np.linalg.solve(m4[:, :3, :3], -m4[:, :3, 3:4])[:, :, 0]
     return out
+
+
+def ray_residuals(rotations: np.ndarray, centres: np.ndarray, normalized: np.ndarray,
+                  seen: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Motive's marker residual: the mean distance of a marker's rays from its point.
+
+    Args:
+        rotations: (c, 3, 3) world -> camera rotations; centres: (c, 3) camera centres, m.
+        normalized: (c, m, 2) normalised image coordinates of the detections.
+        seen: (c, m) bool detections.
+        points: (m, 3) triangulated positions, m (NaN rows where not reconstructed).
+
+    Returns:
+        (m,) mean ray-to-point distance, m; NaN where the point is missing.
+    """
+    c, m = seen.shape
+    rays = np.concatenate([normalized, np.ones((c, m, 1))], axis=2)      # camera frame
+    d = np.einsum("cji,cmj->cmi", rotations, rays)                       # world frame
+    d /= np.linalg.norm(d, axis=2, keepdims=True)
+    v = points[None, :, :] - centres[:, None, :]                         # (c, m, 3)
+    dist = np.linalg.norm(np.cross(v, d), axis=2)
+    n = seen.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(seen, dist, 0.0).sum(axis=0) / n
+    out[np.isnan(points).any(axis=1) | (n < 2)] = np.nan
+    return out

@@ -46,6 +46,8 @@ class RunConfig:
     mocap_image_rate: float | None = None  # Hz: the image path in the loop too (live_image)
     mavlink: str | None = None         # e.g. "udpout:127.0.0.1:14550": stream the head pose
     mavlink_odometry: bool = False     # ... with ODOMETRY beside ATT_POS_MOCAP
+    natnet: str | None = None          # "HOST[:PORT]": serve the mocap over NatNet there
+    natnet_multicast: str | None = None  # ... to this multicast group instead of unicast
     progress: bool = True
     plots: bool = True                 # trajectory.png, displacement.png at the end
     wait_for_firmware: bool = True     # False for `merbench serve` (no child process)
@@ -75,6 +77,14 @@ class RunConfig:
             parse_address(self.mavlink)
         elif self.mavlink_odometry:
             raise MerbenchError("--mavlink-odometry needs --mavlink URL")
+        if self.natnet is not None:
+            from ..mocap.natnet_stream import NatNetConfig
+
+            if not self.mocap:
+                raise MerbenchError("--natnet serves the mocap: drop --no-mocap")
+            NatNetConfig(self.natnet, self.natnet_multicast).check()
+        elif self.natnet_multicast is not None:
+            raise MerbenchError("--natnet-multicast needs --natnet")
         if not self.cpu_scale >= 0:
             raise MerbenchError(f"--cpu-scale {self.cpu_scale:g}: must be 0 or more")
         if self.watchdog_s is not None and not self.watchdog_s > 0:

@@ -33,6 +33,7 @@ from .. import analysis
 from ..firmware_config import FILE_NAME as FIRMWARE_CONFIG, reference_firmware_command
 from ..firmware_process import FirmwareProcess, describe_exit
 from ..mocap.recorder import MavlinkConfig
+from ..mocap.natnet_stream import NatNetConfig
 from ..run_dir import RunDirectory
 from firmware_bridge.vtime.lockstep import FirmwareHung
 
@@ -115,9 +116,11 @@ class Run:
                         also = (self.firmware_mavlink,)
                     mavlink = MavlinkConfig(cfg.mavlink, odometry=cfg.mavlink_odometry,
                                             also_to=also)
+                natnet = (NatNetConfig(cfg.natnet, cfg.natnet_multicast)
+                          if cfg.natnet is not None else None)
                 self.mocap = MocapRecorder(self.rd, w, rig.robot, rig.field, rate_hz=cfg.mocap_rate,
                                            noise_px=cfg.mocap_noise_px, mavlink=mavlink,
-                                           seed=cfg.seed)
+                                           seed=cfg.seed, natnet=natnet)
             if cfg.mocap_image_rate:
                 self.live_image = LiveImageRecorder(self.rd, cfg.robot, cfg.terrain,
                                                     cfg.mocap_image_rate, seed=cfg.seed)

@@ -19,7 +19,7 @@ class MocapRecorder(Recorder):
     name = "mocap.csv"
 
     def __init__(self, rd, world, robot, field, *, rate_hz=None, noise_px=None,
-                 mavlink=None, seed=0):
+                 mavlink=None, seed=0, natnet=None):
         from ...mocap.recorder import MocapRecorder as Fast
         from ...mocap.rig import rig_for_terrain
 
@@ -28,7 +28,7 @@ class MocapRecorder(Recorder):
 
         self.fast = Fast(rig_for_terrain(field), robot, world, rd.path, rate_hz=rate_hz,
                          noise_px=noise_px, mavlink=mavlink, seed=seed,
-                         on_view_change=view_changed)
+                         on_view_change=view_changed, natnet=natnet, asset_name=robot.name)
         self.rate_hz = self.fast.rig.rate_hz
 
     def record(self, t: float, wall: float) -> None:
