@@ -1,9 +1,14 @@
-"""``merbench mocap``: check a camera rig against a terrain; render a run offline.
+"""``merbench mocap``: check a camera rig against a terrain; render a run offline; record
+a Motive's NatNet stream; import a Motive CSV export into a run.
 
     merbench mocap calibrate --terrain NAME [--rig RIG.toml] [--png FILE] [--write-rig FILE]
                              [--resolution CM]
     merbench mocap render RUN_DIR [--rig RIG.toml] [--size WxH] [--camera N] [--every N]
                           [--max-frames N] [--workers N]
+    merbench mocap record HOST[:PORT] --out DIR [--local IP] [--multicast [GROUP]]
+                          [--data-port N] [--duration S] [--rigid-body NAME]
+    merbench mocap import RUN_DIR TAKE.csv [--offset S] [--up y|z] [--rigid-body NAME]
+                          [--replace] [--no-plots]
 
 Without ``--rig``, calibrate places the default four cameras over the terrain.
 """
@@ -19,8 +24,10 @@ from firmware_bridge.errors import MerbenchError
 
 
 def register(subparsers) -> None:
-    parser = subparsers.add_parser("mocap", help="motion-capture rig check and offline render",
-                                   description="Emulated OptiTrack rig: calibrate, render.")
+    parser = subparsers.add_parser("mocap", help="motion-capture rig check, offline render, "
+                                   "NatNet recording, Motive CSV import",
+                                   description="OptiTrack: calibrate and render the emulated "
+                                   "rig; record a Motive's NatNet stream; import a Motive take.")
     sub = parser.add_subparsers(dest="mocap_command", metavar="ACTION")
     parser.set_defaults(func=lambda a: (parser.print_help(), 2)[1])
 
@@ -42,6 +49,38 @@ def register(subparsers) -> None:
     r.add_argument("--workers", type=int, default=None,
                    help="rendering processes (default: one per CPU; frames are independent)")
     r.set_defaults(func=_render)
+
+    rec = sub.add_parser("record", help="record a Motive's NatNet stream as mocap.csv")
+    rec.add_argument("server", help="Motive's command address HOST[:PORT] (port 1510 by default)")
+    rec.add_argument("--out", required=True, metavar="DIR",
+                     help="directory to write mocap.csv into (created; a run directory too)")
+    rec.add_argument("--local", default="127.0.0.1", metavar="IP",
+                     help="this machine's address on Motive's network (default 127.0.0.1)")
+    rec.add_argument("--multicast", nargs="?", const="239.255.42.99", default=None,
+                     metavar="GROUP", help="Motive streams multicast to GROUP (default "
+                     "239.255.42.99) instead of unicast")
+    rec.add_argument("--data-port", type=int, default=None, metavar="N",
+                     help="multicast data port (default: the command port + 1)")
+    rec.add_argument("--duration", type=float, default=0.0, metavar="S",
+                     help="stop after S seconds (default 0: until Ctrl-C)")
+    rec.add_argument("--rigid-body", default=None, metavar="NAME",
+                     help='rigid body to record (default "head", else the first)')
+    rec.set_defaults(func=_record)
+
+    imp = sub.add_parser("import", help="import a Motive CSV export of a take into a run")
+    imp.add_argument("run_dir", help="run directory (meta.json)")
+    imp.add_argument("take", help="the Motive CSV export")
+    imp.add_argument("--offset", type=float, default=None, metavar="S",
+                     help="run time of the take's time 0, s (default: from the take's Capture "
+                          "Start Time and the run's start, to the second)")
+    imp.add_argument("--up", choices=("y", "z"), default="y",
+                     help="the take's up axis (default y, Motive's)")
+    imp.add_argument("--rigid-body", default=None, metavar="NAME",
+                     help='rigid body whose path the summary and plots use (default "head", '
+                          "else the first)")
+    imp.add_argument("--replace", action="store_true", help="overwrite the run's mocap.csv")
+    imp.add_argument("--no-plots", action="store_true", help="no trajectory/displacement PNGs")
+    imp.set_defaults(func=_import)
 
 
 def _calibrate(args) -> int:
@@ -100,4 +139,59 @@ def _render(args) -> int:
     print(json.dumps(summary, indent=2))
     low = sorted(vis.items(), key=lambda kv: kv[1])[:3]
     print("least visible markers: " + ", ".join(f"{n} {100 * v:.0f}%" for n, v in low))
+    return 0
+
+
+def _record(args) -> int:
+    import time
+
+    from tqdm import tqdm
+
+    from bench.mocap.natnet_record import NatNetRecorder
+    from bench.mocap.recorder import CSV_NAME
+
+    if not args.duration >= 0:
+        raise MerbenchError(f"--duration {args.duration:g}: expected 0 or more seconds")
+    if args.data_port is not None and not 0 < args.data_port < 65536:
+        raise MerbenchError(f"--data-port {args.data_port}: expected 1 to 65535")
+    out = Path(args.out)
+    if (out / CSV_NAME).exists():
+        raise MerbenchError(f"{out / CSV_NAME} exists: record into another directory")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise MerbenchError(f"cannot create {out}: {e.strerror}") from None
+    rec = NatNetRecorder(out / CSV_NAME, args.server, local=args.local, multicast=args.multicast,
+                         data_port=args.data_port, rigid_body=args.rigid_body,
+                         take_name=out.name)
+    bar = tqdm(desc="NatNet frames", unit="frame", file=sys.stderr, dynamic_ncols=True)
+    try:
+        rec.start()
+        if not rec.wait_for_models():
+            raise MerbenchError(f"{args.server} sent no model definitions in 5 s")
+        t_end = time.monotonic() + args.duration if args.duration else None
+        while t_end is None or time.monotonic() < t_end:
+            time.sleep(0.2)
+            bar.update(rec.frames - bar.n)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        bar.close()
+        summary = rec.close()
+    print(json.dumps(summary, indent=2))
+    if summary.get("error"):
+        raise MerbenchError(summary["error"])
+    if not summary["frames"]:
+        print("no frames of data received (is Motive streaming, and live or playing?)")
+        return 1
+    return 0
+
+
+def _import(args) -> int:
+    from bench.mocap.take_import import import_take
+
+    part = import_take(args.run_dir, args.take, offset=args.offset, up=args.up,
+                       rigid_body=args.rigid_body, replace=args.replace,
+                       plots=not args.no_plots)
+    print(json.dumps(part, indent=2))
     return 0

@@ -34,7 +34,7 @@ import numpy as np
 
 from firmware_bridge.errors import MerbenchError
 
-from .frames import convert_points, convert_quat, motive_axes
+from .frames import MOTIVE_Z_UP, convert_points, convert_quat, motive_axes
 
 FORMAT_VERSION = "1.23"
 HEADER_KEYS = ("Format Version", "Take Name", "Capture Frame Rate", "Export Frame Rate",
@@ -127,7 +127,9 @@ class MotiveCsvWriter:
             if rigid_body is None:
                 row += [""] * 7
             else:
-                q = convert_quat(self.axes, rigid_body[1])
+                # Z-up is the world's axes: the quaternion as given (no round trip)
+                q = rigid_body[1] if self.axes is MOTIVE_Z_UP else \
+                    convert_quat(self.axes, rigid_body[1])
                 p = convert_points(self.axes, rigid_body[0])
                 row += _cells(q) + _cells(p)
         m = convert_points(self.axes, np.asarray(markers, dtype=float).reshape(-1, 3))

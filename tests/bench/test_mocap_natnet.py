@@ -2,6 +2,7 @@
 server info, model definitions, and every frame's rigid body, marker sets and labelled
 markers matching ``mocap.csv``, unicast and multicast, on loopback."""
 
+import json
 import math
 import socket
 import struct
@@ -318,3 +319,108 @@ def test_merbench_run_natnet_serves_a_pypi_client_at_the_rig_rate(tmp_path):
     print(f"NatNet frames received: {len(numbers)} of {numbers[-1] - numbers[0] + 1}, wall "
           f"rate {1 / np.median(wall):.1f} Hz (median), p99 gap "
           f"{1e3 * np.percentile(wall, 99):.1f} ms")
+
+
+def test_the_recorder_writes_the_bench_stream_back_as_the_same_motive_csv(world, tmp_path):
+    # NatNetRecorder (the natnet client inside) records the bench's own server: the
+    # same Motive CSV back, frame numbers kept, values to float32, times on its clock.
+    from bench.mocap.natnet_record import NatNetRecorder
+
+    port = free_port_pair()
+    rig = auto_rig((0.0, 1.2, -0.3, 0.3), top=0.2)
+    run_dir, rec_dir = tmp_path / "run", tmp_path / "rec"
+    run_dir.mkdir()
+    rec_dir.mkdir()
+    mocap = MocapRecorder(rig, SPEC, world, run_dir, rate_hz=RATE, noise_px=0.2,
+                          natnet=f"127.0.0.1:{port}", asset_name=SPEC.name)
+    recorder = NatNetRecorder(rec_dir / "mocap.csv", f"127.0.0.1:{port}")
+    ready = threading.Event()
+
+    def start():
+        recorder.start(timeout=10)
+        recorder.wait_for_models(timeout=10)
+        ready.set()
+
+    thread = threading.Thread(target=start, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 20
+    try:
+        while not ready.is_set():
+            assert time.monotonic() < deadline and thread.is_alive(), "never connected"
+            mocap.natnet.server.poll()
+            time.sleep(0.005)
+        frames = 60
+        for k in range(frames):
+            world.set_pose(*pose_at(k / RATE))
+            mocap.maybe_capture(k / RATE)
+            time.sleep(0.004)
+        while recorder.frames < frames and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        summary = recorder.close()
+        mocap.close()
+    assert summary["frames"] == frames and summary["lost"] == 0
+    assert summary["rate_hz"] == pytest.approx(RATE, abs=1e-3)
+    orig = read_motive_csv(run_dir / "mocap.csv")
+    got = read_motive_csv(rec_dir / "mocap.csv")
+    assert got.header["Capture Frame Rate"] == "120.000000"
+    assert got.header["Total Frames in Take"] == str(frames)
+    assert got.frames.tolist() == orig.frames.tolist()
+    assert sorted(got.marker_names) == sorted(orig.marker_names)
+    cols = [orig.marker_names.index(n) for n in got.marker_names]
+    np.testing.assert_allclose(got.markers, orig.markers[:, cols], atol=2e-6)
+    for a, b in zip(got.rigid_bodies["head"], orig.rigid_bodies["head"]):
+        np.testing.assert_allclose(a, b, atol=2e-6)
+    # on the recorder's clock: Motive's timestamp plus one offset (no arrival jitter)
+    shift = got.times - orig.times
+    assert np.ptp(shift) < 2e-6 and shift[0] == pytest.approx(summary["clock_offset_s"],
+                                                                abs=2e-6)
+
+
+def test_recording_with_nobody_streaming_is_a_one_line_error(tmp_path):
+    from bench.mocap.natnet_record import NatNetRecorder
+
+    rec = NatNetRecorder(tmp_path / "mocap.csv", f"127.0.0.1:{free_port_pair()}")
+    with pytest.raises(MerbenchError, match="no NatNet server answered"):
+        rec.start(timeout=0.5)
+    assert rec.close()["frames"] == 0 and not (tmp_path / "mocap.csv").exists()
+
+
+def test_merbench_mocap_record_writes_mocap_csv_until_its_duration(world, tmp_path, capsys):
+    from bench.cli import main
+
+    port = free_port_pair()
+    rig = auto_rig((0.0, 1.2, -0.3, 0.3), top=0.2)
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    mocap = MocapRecorder(rig, SPEC, world, run_dir, rate_hz=RATE,
+                          natnet=f"127.0.0.1:{port}", asset_name=SPEC.name)
+    stop = threading.Event()
+
+    def serve():                     # the "Motive": a frame every 1/120 s of wall time
+        t0, k = time.monotonic(), 0
+        while not stop.is_set():
+            mocap.natnet.server.poll()
+            if time.monotonic() - t0 >= k / RATE:
+                mocap.capture(k / RATE)
+                k += 1
+            time.sleep(0.001)
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    out = tmp_path / "rec"
+    try:
+        code = main(["mocap", "record", f"127.0.0.1:{port}", "--out", str(out),
+                     "--duration", "1.5"])
+    finally:
+        stop.set()
+        thread.join(5)
+        mocap.close()
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    got = read_motive_csv(out / "mocap.csv")
+    assert summary["frames"] == len(got.frames) > 10 and summary["lost"] == 0
+    assert summary["rate_hz"] == pytest.approx(RATE, abs=1e-3)
+    assert main(["mocap", "record", f"127.0.0.1:{port}", "--out", str(out)]) == 2  # exists
+    assert main(["mocap", "record", f"127.0.0.1:{free_port_pair()}", "--out",
+                 str(tmp_path / "none")]) == 2                                   # nobody
