@@ -91,8 +91,9 @@ class NatNetRecorder:
         self.stamps: list[float] = []
         self.error: str | None = None
         self.closed = False
-        self.client.on_data_description_received_event.handlers.append(self._models)
-        self.client.on_data_frame_received_event.handlers.append(self._frame)
+        self.client.on_data_description_received_event.handlers.append(
+            self._guarded(self._models))
+        self.client.on_data_frame_received_event.handlers.append(self._guarded(self._frame))
 
     def start(self, timeout: float = 5.0) -> None:
         """Connect, ask for the model definitions and receive in the client's threads.
@@ -119,6 +120,18 @@ class NatNetRecorder:
         return self.writer is not None
 
     # -- the client's threads ---------------------------------------------------------
+    def _guarded(self, handler):
+        """A handler whose failure (a full disk) is kept for the summary and stops the
+        writing, instead of killing the client's thread unseen."""
+        def run(*args):
+            if self.error is not None:
+                return
+            try:
+                handler(*args)
+            except Exception as e:     # reported by close()
+                self.error = f"recording stopped: {e}"
+        return run
+
     def _models(self, desc) -> None:
         with self.lock:
             if self.writer is not None:
