@@ -59,6 +59,8 @@ class PhysicsSettings:
                                       # pairs but those joined by one joint)
     contact_threshold: float = DEFAULT_THRESHOLD  # N, foot switch
     terrain_method: str = "boxes"
+    terrain_stiffness: float | None = None  # N/m per contact point, the blocks' material
+    terrain_damping: float | None = None    # N s/m (None, None: Bullet's rigid contact)
     rotor_inertia: bool = True        # add each servo's reflected rotor inertia to its joint
 
     def steps_per(self, sub_rate: float, what: str) -> int:
@@ -157,7 +159,9 @@ class World:
                                         deterministicOverlappingPairs=1, physicsClientId=c)
             p.setGravity(0, 0, -physics.gravity, physicsClientId=c)
             self.terrain_bodies = tuple(spawn_terrain(
-                c, terrain, friction=physics.terrain_friction, method=physics.terrain_method))
+                c, terrain, friction=physics.terrain_friction, method=physics.terrain_method,
+                contact_stiffness=physics.terrain_stiffness,
+                contact_damping=physics.terrain_damping))
             flags = p.URDF_USE_INERTIA_FROM_FILE
             if physics.self_collision:
                 # every pair of links not joined by one joint (Bullet decides this at

@@ -76,6 +76,11 @@ def conditions() -> dict[str, dict]:
     c.update(_targets("lift_p1100", firmware_fields={"lift_position_gains": (1100, 0, 500)}))
     c.update(_targets("foot_rolling", physics=replace(P0, foot_rolling_friction=0.001,
                                                       foot_spinning_friction=0.001)))
+    # XPS foam blocks: a 1 cm foot carrying 1/6 of the 1.56 kg robot (bench.terrain.material)
+    from bench.terrain.material import foam_contact
+    foam = foam_contact(0.005, 1.5637 / 6)
+    c.update(_targets("foam", physics=replace(P0, terrain_stiffness=foam.stiffness,
+                                              terrain_damping=foam.damping)))
     for ab in (0, PI / 12, PI / 6, PI / 4, PI / 3, 5 * PI / 12, PI / 2):
         c[f"flat_ab/{ab:.3f}"] = dict(**FLAT, gait={"a_body": ab})
         c[f"flat_ab_sc/{ab:.3f}"] = dict(**FLAT, gait={"a_body": ab},

@@ -67,14 +67,22 @@ def _colour(height: float, top: float) -> list[float]:
     return [0.85 - 0.45 * t, 0.75 - 0.45 * t, 0.55 - 0.35 * t, 1.0]
 
 
-def _set_contact(cid: int, body: int, friction: float, restitution: float) -> None:
+def _set_contact(cid: int, body: int, friction: float, restitution: float,
+                 stiffness: float | None, damping: float | None) -> None:
     p.changeDynamics(body, -1, lateralFriction=friction, restitution=restitution,
                      physicsClientId=cid)
+    if stiffness is not None:
+        # Bullet puts a body with its own stiffness in series with the other's (rigid
+        # robot links: effectively this one) and turns it into the contact's ERP/CFM
+        p.changeDynamics(body, -1, contactStiffness=stiffness, contactDamping=damping,
+                         physicsClientId=cid)
 
 
 def spawn_terrain(client_id: int, stepfield: Stepfield, *, friction: float = DEFAULT_FRICTION,
                   method: str = DEFAULT_METHOD, upsample: int = 4, restitution: float = 0.0,
-                  floor: bool = True, visual: bool = True) -> list[int]:
+                  floor: bool = True, visual: bool = True,
+                  contact_stiffness: float | None = None,
+                  contact_damping: float | None = None) -> list[int]:
     """Create the floor and the stepfield as static bodies in a PyBullet client.
 
     Args:
@@ -86,12 +94,16 @@ def spawn_terrain(client_id: int, stepfield: Stepfield, *, friction: float = DEF
         restitution: coefficient of restitution of the terrain bodies.
         floor: add the z = 0 floor plane (body id first in the result).
         visual: give the blocks visual shapes (boxes only; no effect on contact).
+        contact_stiffness, contact_damping: a compliant contact (N/m per contact point,
+            N s/m) for the blocks' material; None for Bullet's rigid contact. Both or
+            neither; the floor plane stays rigid (the lab floor is not foam).
 
     Returns:
         Body unique ids: the floor plane (if any) first, then the field's bodies.
 
     Raises:
-        MerbenchError: unknown method, or a non-positive friction or upsample.
+        MerbenchError: unknown method, or a non-positive friction, upsample, stiffness
+            or a negative damping.
     """
     if method not in METHODS:
         raise MerbenchError(f"terrain method must be one of {', '.join(METHODS)}, got {method!r}")
@@ -99,6 +111,11 @@ def spawn_terrain(client_id: int, stepfield: Stepfield, *, friction: float = DEF
         raise MerbenchError(f"terrain friction must be non-negative, got {friction!r}")
     if int(upsample) != upsample or upsample < 1:
         raise MerbenchError(f"heightfield upsample must be a positive integer, got {upsample!r}")
+    if (contact_stiffness is None) != (contact_damping is None):
+        raise MerbenchError("terrain contact stiffness and damping go together: give both or neither")
+    if contact_stiffness is not None and not (contact_stiffness > 0 and contact_damping >= 0):
+        raise MerbenchError(f"terrain contact stiffness must be positive and damping "
+                            f"non-negative, got {contact_stiffness!r} N/m, {contact_damping!r} N s/m")
     ids: list[int] = []
     if floor:
         plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=client_id)
@@ -107,8 +124,11 @@ def spawn_terrain(client_id: int, stepfield: Stepfield, *, friction: float = DEF
         ids += _spawn_boxes(client_id, stepfield, visual)
     else:
         ids += _spawn_heightfield(client_id, stepfield, int(upsample))
-    for body in ids:
-        _set_contact(client_id, body, friction, restitution)
+    first_block = 1 if floor else 0
+    for k, body in enumerate(ids):
+        soft = k >= first_block
+        _set_contact(client_id, body, friction, restitution,
+                     contact_stiffness if soft else None, contact_damping if soft else None)
     return ids
 
 

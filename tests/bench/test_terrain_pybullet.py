@@ -109,3 +109,46 @@ def test_bad_loader_arguments(client):
 
 def test_flat_is_just_the_floor(client):
     assert len(spawn_terrain(client, load_terrain("flat"))) == 1
+
+
+def _rest_depth(cid, stiffness, damping, mass=0.26, radius=0.005):
+    """How deep a sphere foot carrying ``mass`` rests in an 8 cm block (m)."""
+    f = Stepfield(np.array([[0.08]]))
+    spawn_terrain(cid, f, contact_stiffness=stiffness, contact_damping=damping)
+    shape = p.createCollisionShape(p.GEOM_SPHERE, radius=radius, physicsClientId=cid)
+    ball = p.createMultiBody(mass, shape, basePosition=[0.05, 0.0, 0.08 + radius + 0.002],
+                             physicsClientId=cid)
+    p.setGravity(0, 0, -9.81, physicsClientId=cid)
+    p.setPhysicsEngineParameter(fixedTimeStep=1 / 500, physicsClientId=cid)
+    for _ in range(500):  # 1 s
+        p.stepSimulation(physicsClientId=cid)
+    z = p.getBasePositionAndOrientation(ball, physicsClientId=cid)[0][2]
+    return 0.08 + radius - z
+
+
+def test_a_foam_block_takes_the_indentation_of_its_material(client):
+    from bench.terrain.material import XPS_YIELD, foam_contact
+
+    foam = foam_contact(0.005, 0.26)
+    # the fully yielded sphere: k = 2 pi R sigma_y, so 2.55 N sinks it 0.78 mm
+    assert foam.stiffness == pytest.approx(2 * np.pi * 0.005 * 104e3)
+    assert XPS_YIELD == pytest.approx(15 * 6894.76, rel=0.01)  # 15 psi
+    assert foam.sink(0.26 * 9.81) == pytest.approx(0.78e-3, abs=0.01e-3)
+    depth = _rest_depth(client, foam.stiffness, foam.damping)
+    assert depth == pytest.approx(0.26 * 9.81 / foam.stiffness, rel=0.05)
+
+
+def test_blocks_are_rigid_unless_a_material_is_given(client):
+    assert abs(_rest_depth(client, None, None)) < 1e-4
+
+
+def test_foam_contact_arguments(client):
+    from bench.terrain.material import foam_contact
+
+    f = load_terrain("flat")
+    with pytest.raises(MerbenchError, match="both or neither"):
+        spawn_terrain(client, f, contact_stiffness=1e3)
+    with pytest.raises(MerbenchError, match="stiffness must be positive"):
+        spawn_terrain(client, f, contact_stiffness=-1.0, contact_damping=1.0)
+    with pytest.raises(ValueError):
+        foam_contact(0.0, 0.26)
