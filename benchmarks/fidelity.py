@@ -45,6 +45,16 @@ def pitch_robot(n: int, pitch: float, foot: str = "point"):
                               body=Body(module_pitch=pitch))
 
 
+def semicircle_cleg(n: int = 5):
+    """The C-leg robot with a semicircular arc (RHex's C-leg) of the same radius."""
+    from bench.robot.geometry import Foot
+    from bench.robot.spec import default_robot_spec
+
+    r = Foot().radius
+    return default_robot_spec(n, "cleg", name=f"mer_n{n}_cleg_semi",
+                              foot_shape=Foot(type="cleg", arc_length=PI * r, segments=12))
+
+
 def _targets(prefix: str, **changes) -> dict[str, dict]:
     """The rugose targets (and the flat references) under one set of changes."""
     gait = changes.pop("gait", {})
@@ -81,6 +91,8 @@ def conditions() -> dict[str, dict]:
     foam = foam_contact(0.005, 1.5637 / 6)
     c.update(_targets("foam", physics=replace(P0, terrain_stiffness=foam.stiffness,
                                               terrain_damping=foam.damping)))
+    for t in ("flat", "rg017", "rg032"):
+        c[f"cleg_semicircle/{t}"] = dict(robot=semicircle_cleg(), terrain=t)
     for ab in (0, PI / 12, PI / 6, PI / 4, PI / 3, 5 * PI / 12, PI / 2):
         c[f"flat_ab/{ab:.3f}"] = dict(**FLAT, gait={"a_body": ab})
         c[f"flat_ab_sc/{ab:.3f}"] = dict(**FLAT, gait={"a_body": ab},

@@ -1,5 +1,6 @@
 """End-to-end confirmation of docs/fidelity.md: ``merbench run`` with the reference
-firmware over the bus, in real time, per row and seed, measured as the trial measures.
+firmware over the bus, per row and seed (``--clock lockstep`` by default: the
+firmware's time is the simulator's, so a loaded machine changes no figure), measured as the trial measures.
 
 The paper's protocol as ``bench.trial`` applies it: 3 gait periods (the firmware's
 ``--cycles 3``), 60 cm, or the terrain's edge. Speed is the head's forward travel from
@@ -9,7 +10,7 @@ elapsed, from ``truth.csv``.
 
     .venv/bin/python benchmarks/fidelity_e2e.py --seeds 3 --out runs/fidelity_e2e
 
-Real time: a row of 3 seeds takes about a minute of wall time.
+A row of 3 seeds takes about a minute of wall time on an idle machine.
 """
 
 from __future__ import annotations
@@ -67,6 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("rows", nargs="*", default=list(ROWS), help=f"rows (default all: {', '.join(ROWS)})")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--out", default="runs/fidelity_e2e")
+    ap.add_argument("--clock", default="lockstep", help="merbench run --clock (default lockstep)")
     ap.add_argument("--merbench", default=str(Path(sys.executable).with_name("merbench")))
     args = ap.parse_args(argv)
     from bench.robot import load_robot
@@ -85,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
         for seed in range(args.seeds):
             d = out / f"{row}-seed{seed}"
             cmd = [args.merbench, "run", *words, "--seed", str(seed), "--distance", "0.6",
-                   "--no-mocap", "--quiet", "--out", str(d), "--firmware-args", fw]
+                   "--no-mocap", "--quiet", "--clock", args.clock, "--out", str(d),
+                   "--firmware-args", fw]
             proc = subprocess.run(cmd, capture_output=True, text=True)
             if not (d / "summary.json").exists():
                 print(f"{row:18} {seed:4d} run failed (exit {proc.returncode}): "
