@@ -20,7 +20,7 @@ from firmware_bridge.errors import MerbenchError
 COMMANDS: dict[str, str] = {
     "robot": "bench.commands.robot",
     "terrain": "bench.commands.terrain",
-    "bus": "firmware_bridge.commands",
+    "bus": "bench.commands.bus",
     "run": "bench.commands.run",
     "serve": "bench.commands.run",
     "mocap": "bench.commands.mocap",

@@ -18,7 +18,9 @@ from .bus_spec import robot_bus_spec  # noqa: F401  (re-exported: `--robot NAME`
 from .errors import MerbenchError, TransportError
 
 
-def register(subparsers) -> None:
+def register(subparsers):
+    """Add ``bus`` and its actions; returns its sub-parsers, where the bench adds the
+    actions that need the simulation (``replay``)."""
     bus = subparsers.add_parser("bus", help="the servo bus alone: serve devices, decode captures")
     sub = bus.add_subparsers(dest="bus_command", metavar="ACTION")
 
@@ -37,6 +39,7 @@ def register(subparsers) -> None:
     decode.set_defaults(func=cmd_decode)
 
     bus.set_defaults(func=lambda args: (bus.print_help(), 2)[1])
+    return sub
 
 
 def add_bus_arguments(p: argparse.ArgumentParser) -> None:

@@ -236,34 +236,50 @@ class Decoder:
             pass
         return None
 
-    def _lengths(self, request) -> list[tuple[int, int, int]]:
-        """(id, address, length) per device a fast read asked for, in order."""
-        b = request.params
-        if request.instruction == Instruction.FAST_SYNC_READ:
+    def _fast_segments(self, s, request) -> list[str]:
+        return [f"{dev}: {_error_text(err)} " + format_values(addr, data, self.items(dev))
+                for dev, err, addr, data in fast_segments(s, request)]
+
+
+def read_requests(request) -> list[tuple[int, int, int]]:
+    """(id, address, length) per device a read instruction asks, in reply order; [] for
+    an instruction that reads nothing (or malformed params)."""
+    b, inst = request.params, request.instruction
+    try:
+        if inst == Instruction.READ:
+            return [(request.id, _u16(b, 0), _u16(b, 2))]
+        if inst in (Instruction.SYNC_READ, Instruction.FAST_SYNC_READ):
             addr, n = _u16(b, 0), _u16(b, 2)
             return [(i, addr, n) for i in b[4:]]
-        return [(b[i], _u16(b, i + 1), _u16(b, i + 3)) for i in range(0, len(b) - 4, 5)]
+        if inst in (Instruction.BULK_READ, Instruction.FAST_BULK_READ):
+            return [(b[i], _u16(b, i + 1), _u16(b, i + 3)) for i in range(0, len(b) - 4, 5)]
+    except IndexError:
+        pass
+    return []
 
-    def _fast_segments(self, s, request) -> list[str]:
-        # params of a fast status: [ID data CRC2] then [ERR ID data CRC2]... (the first
-        # segment's error byte is the packet's error field; the last CRC is the
-        # packet's own, which the parser strips)
-        b = s.params
-        out = []
-        pos = 0
-        error = s.error or 0
-        for n, (dev, addr, length) in enumerate(self._lengths(request)):
-            if n > 0:
-                if pos >= len(b):
-                    break
-                error, pos = b[pos], pos + 1
-            if pos + 1 + length > len(b):
+
+def fast_segments(s, request) -> list[tuple[int, int, int, bytes]]:
+    """(id, error, address, data) of each device in the one status packet ``s`` that
+    answers a fast sync/bulk read ``request``.
+
+    Its params are [ID data CRC2] then [ERR ID data CRC2]... (the first segment's error
+    byte is the packet's error field; the last CRC is the packet's own, which the parser
+    strips)."""
+    b = s.params
+    out = []
+    pos = 0
+    error = s.error or 0
+    for n, (_dev, addr, length) in enumerate(read_requests(request)):
+        if n > 0:
+            if pos >= len(b):
                 break
-            seg_id, data = b[pos], b[pos + 1:pos + 1 + length]
-            pos += 1 + length + 2
-            out.append(f"{seg_id}: {_error_text(error)} "
-                       + format_values(addr, data, self.items(seg_id)))
-        return out
+            error, pos = b[pos], pos + 1
+        if pos + 1 + length > len(b):
+            break
+        seg_id, data = b[pos], bytes(b[pos + 1:pos + 1 + length])
+        pos += 1 + length + 2
+        out.append((seg_id, error, addr, data))
+    return out
 
 
 def table_items(model: str) -> list[Item] | None:

@@ -22,6 +22,19 @@ from firmware_bridge.engine import BusEngine
 from firmware_bridge.transports import open_transport
 
 
+def bind_devices(world: Any, spec, hub_id: int | None) -> list:
+    """The devices of bus ``spec`` on ``world``'s sim time, its servos bound to their
+    joints and its contact hub to the feet: a bus whose devices are the world's."""
+    devices = build_devices(spec, clock=world.clock)
+    by_id = {d.id: d for d in devices}
+    world.bind_servos({j: by_id[i] for j, i in zip(world.joint_names, world.servo_ids)
+                       if isinstance(by_id.get(i), ServoDevice)})
+    hub = by_id.get(hub_id)
+    if isinstance(hub, ContactHubDevice):
+        world.bind_contact_hub(hub)
+    return devices
+
+
 class InWorldBus:
     """A bus served in this process (see the module docstring).
 
@@ -57,13 +70,8 @@ class InWorldBus:
               capture_started: float, repeatable: bool = False) -> None:
         """Bind the devices to ``world`` (their time is its sim time) and get ready to serve."""
         self._world = world
-        devices = build_devices(self.spec, clock=world.clock)
+        devices = bind_devices(world, self.spec, hub_id)
         by_id = {d.id: d for d in devices}
-        world.bind_servos({j: by_id[i] for j, i in zip(world.joint_names, world.servo_ids)
-                           if isinstance(by_id.get(i), ServoDevice)})
-        hub = by_id.get(hub_id)
-        if isinstance(hub, ContactHubDevice):
-            world.bind_contact_hub(hub)
         self._servos = [by_id[i] for i in world.servo_ids]
         self.engine = CountingEngine(BusEngine(devices, world.clock))
         writer = None

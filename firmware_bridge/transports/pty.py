@@ -146,6 +146,17 @@ class PtyTransport(Transport):
         except OSError:
             return _BAUDS.get(termios.tcgetattr(self._slave)[4])
 
+    def line(self) -> tuple[int, int]:
+        """(input baud bit/s, termios ``c_cflag``) the client has set on the slave: what
+        a tap applies to the real port (one ioctl)."""
+        buf = array.array("I", bytes(44))
+        try:
+            fcntl.ioctl(self._slave, _TCGETS2, buf, True)
+            return int(buf[9]), int(buf[2])
+        except OSError:
+            attrs = termios.tcgetattr(self._slave)
+            return _BAUDS.get(attrs[4], 0), attrs[2]
+
     def _read(self) -> bytes:
         # Read only what the line discipline already holds: a read() finding it empty
         # waits for the kernel worker that moves the client's bytes over (measured: up
