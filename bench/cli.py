@@ -27,6 +27,7 @@ COMMANDS: dict[str, str] = {
     "trial": "bench.commands.trial",
     "attach": "firmware_bridge.vtime.attach",
     "study": "bench.commands.study",
+    "tap": "bench.commands.tap",
 }
 
 

@@ -77,6 +77,8 @@ class BusMonitor:
         self._alert: dict[int, bool] = {}
         self._written_ids: set[int] = set()         # IDs the firmware wrote to
         self._pending: _Pending | None = None
+        #: optional ``on_packet(time, direction, packet)`` for every valid packet (live decode)
+        self.on_packet: Callable[[float, Direction, Packet], None] | None = None
 
     # -- input ----------------------------------------------------------------------
     def feed(self, time: float, direction: Direction, data: bytes) -> None:
@@ -90,6 +92,8 @@ class BusMonitor:
                 self._emit("crc_error", t=time, direction=direction.value)
         for p in packets:
             self.packets[direction] += 1
+            if self.on_packet is not None:
+                self.on_packet(time, direction, p)
             if direction is Direction.HOST:
                 self._request(time, p)
             else:
@@ -193,6 +197,8 @@ class BusMonitor:
 
     def _answer(self, time: float, dev: int, error: int, addr: int | None, data: bytes,
                 pend: _Pending | None) -> None:
+        if dev == BROADCAST_ID:          # a fast read's reply with no request to split it
+            return
         self.seen.add(dev)
         if pend is not None:
             pend.answered.add(dev)
