@@ -40,10 +40,12 @@ from firmware_bridge.decode import Decoder, Transaction, table_items
 from firmware_bridge.errors import MerbenchError
 from firmware_bridge.protocol import BROADCAST_ID, Instruction, encode_instruction
 from firmware_bridge.tap import PortError, Tap, safe_stop_packets
+from firmware_bridge.timing import realtime_scheduling, set_timer_slack
 
 from .firmware_process import FirmwareProcess, describe_exit
 from .robot import load_robot
 from .run.outcome import ExitCode, OUTCOME
+from .run.realtime import restore_scheduling
 from .run.recorders.rebuilt import RebuiltContactRecorder, RebuiltServoRecorder
 from .run_dir import RunDirectory
 
@@ -77,6 +79,7 @@ class TapConfig:
     seed: int = 0
     plots: bool = True
     progress: bool = True
+    rt_priority: int = 50               # SCHED_FIFO while forwarding, when permitted (0: normal)
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -184,6 +187,13 @@ class TapRun:
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         fw_code = None
         try:
+            # the tap forwards at real-time priority where permitted: on a loaded machine a
+            # normal process waits milliseconds to run, and every reply with it (children,
+            # the firmware and the twin, start normal: SCHED_RESET_ON_FORK)
+            self.scheduler = realtime_scheduling(cfg.rt_priority)
+            set_timer_slack()
+            if "not permitted" in self.scheduler:
+                rd.events.emit("realtime_priority_unavailable", requested=cfg.rt_priority)
             if cfg.firmware:
                 self.firmware = FirmwareProcess(cfg.firmware, tap.firmware_port,
                                                 rd.file("firmware.log"))
@@ -203,6 +213,7 @@ class TapRun:
                 tap.drain(self._record)
                 fw_code = self._stop_firmware(forward=False)
         finally:
+            restore_scheduling(None)
             for s, h in old.items():
                 signal.signal(s, h)
             if self.firmware is not None and self.firmware.poll() is None:
@@ -348,6 +359,7 @@ class TapRun:
                     "status_errors": m.counts.get("status_error", 0),
                     "ids_seen": sorted(m.seen)},
             "safe_stop": getattr(self, "safe", None) if cfg.safe_stop else "off",
+            "scheduler": getattr(self, "scheduler", "normal"),
             "firmware_exit_code": fw_code,
             "firmware_exit": describe_exit(fw_code) if self.firmware else None,
             "events": dict(rd.events.counts),

@@ -25,6 +25,7 @@ import os
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -115,8 +116,15 @@ def compare(run_dir: Path, robot, plots: bool = True) -> dict[str, Any]:
         table[f"{j}_real"] = rp[:, k]
         table[f"{j}_sim"] = sp[:, k]
     table.to_csv(run_dir / "sim_vs_real.csv", index=False, float_format="%.5f")
-    err = sp - rp
-    with np.errstate(invalid="ignore"):
+    # compared while the real robot was reporting: from its first present position to
+    # the last time one changed (after that the rebuilt values are the last reported)
+    live = ~np.isnan(rp).all(axis=1)
+    changed = np.flatnonzero((np.abs(np.diff(np.nan_to_num(rp), axis=0)) > 0).any(axis=1))
+    if len(changed):
+        live &= t <= t[changed[-1] + 1]
+    err = np.where(live[:, None], sp - rp, np.nan)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
         rms = np.sqrt(np.nanmean(err ** 2, axis=0))
     diverged = {}
     for k, j in enumerate(joints):
@@ -132,18 +140,24 @@ def compare(run_dir: Path, robot, plots: bool = True) -> dict[str, Any]:
         "worst_joint": joints[worst], "worst_rms_rad": None if not good.any()
         else round(float(rms[worst]), 5),
         "diverged_at_s": diverged, "diverged_threshold_rad": DIVERGED_RAD,
-        "samples": int(np.sum(~np.isnan(err).any(axis=1))),
+        "samples": int(np.sum(~np.isnan(err).all(axis=1))),
+        "window_s": [round(float(t[live][0]), 3), round(float(t[live][-1]), 3)]
+        if live.any() else None,
     }
-    g = rp[:, 0]
-    keep = ~np.isnan(g)
-    periods = {"real": estimate_period(t[keep], g[keep]) if keep.sum() > 10 else None,
-               "sim": estimate_period(sim[:, 0], sim[:, col(hs, joints[0], "present")])}
+    # gait figures of each over the same window
+    w0, w1 = gaps["window_s"] or (0.0, 0.0)
+    in_real = live & ~np.isnan(rp[:, 0])
+    in_sim = (sim[:, 0] >= w0) & (sim[:, 0] <= w1)
+    sim_present = sim[:, col(hs, joints[0], "present")]
+    periods = {"real": estimate_period(t[in_real], rp[in_real, 0]) if in_real.sum() > 10 else None,
+               "sim": estimate_period(sim[in_sim, 0], sim_present[in_sim])
+               if in_sim.sum() > 10 else None}
     gaps["period_s"] = {k: None if v is None else round(v, 4) for k, v in periods.items()}
     duty = {}
     for who, name in (("real", "contacts.csv"), ("sim", f"{PREFIX}contacts.csv")):
         try:
             _, c = read_contacts(run_dir / name)
-            c = c[~np.isnan(c[:, 1])][:, 2:] > 0.5
+            c = c[~np.isnan(c[:, 1]) & (c[:, 0] >= w0) & (c[:, 0] <= w1)][:, 2:] > 0.5
             duty[who] = round(duty_factor(c), 4) if c.size else None
         except Exception:
             duty[who] = None
@@ -178,7 +192,7 @@ def _stride(path: Path, period: float | None, robot, real: bool = False) -> floa
     if len(t) < 2 or t[-1] - t[0] < period:
         return None
     d = float(np.hypot(*(xy[-1] - xy[0])))
-    return round(d / ((t[-1] - t[0]) / period), 4)
+    return round(float(d / ((t[-1] - t[0]) / period)), 4)
 
 
 def take_up_axis(path: Path) -> str:
@@ -207,8 +221,10 @@ def sim_vs_real_plot(t, real, sim, joints, path: Path, gaps: dict[str, Any]) -> 
         ax.set_title(f"{joints[k]}: RMS gap {rms[k]:.3f} rad", fontsize=9, loc="left")
         ax.legend(fontsize=7, loc="upper right")
     err = np.abs(sim - real)
-    with np.errstate(invalid="ignore"):
-        axes[-1].plot(t, np.nanmax(err, axis=1), color="k", lw=1)
+    worst = np.full(len(t), np.nan)
+    rows = ~np.isnan(err).all(axis=1)
+    worst[rows] = np.nanmax(err[rows], axis=1)
+    axes[-1].plot(t, worst, color="k", lw=1)
     axes[-1].axhline(DIVERGED_RAD, color="r", ls=":", lw=1)
     axes[-1].set_ylabel("worst joint\ngap (rad)")
     axes[-1].set_xlabel("time since the tap started (s)")

@@ -36,6 +36,9 @@ def register(subparsers) -> None:
     tap.add_argument("--runs", metavar="DIR", default="runs", help="where run directories go")
     tap.add_argument("--out", metavar="DIR", default=None, help="write the run into exactly this directory")
     tap.add_argument("--no-plots", action="store_true", help="no sim_vs_real.png")
+    tap.add_argument("--rt-priority", type=int, default=50, metavar="N",
+                     help="SCHED_FIFO priority of the tap while it forwards, when permitted "
+                          "(default 50; 0: normal scheduling)")
     tap.add_argument("--quiet", action="store_true", help="no progress line")
     tap.set_defaults(func=cmd_tap)
 
@@ -51,7 +54,7 @@ def cmd_tap(args) -> int:
                     run_dir=Path(args.out) if args.out else None, decode=args.decode,
                     safe_stop=not args.no_safe_stop, twin=args.twin, terrain=args.terrain,
                     start=_start(args.start), seed=args.seed, plots=not args.no_plots,
-                    progress=not args.quiet)
+                    progress=not args.quiet, rt_priority=args.rt_priority)
 
     def ready(port: str, run_dir) -> None:
         print(f"tap port: {port}\nrun directory: {run_dir}", flush=True)

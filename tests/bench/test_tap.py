@@ -328,3 +328,69 @@ def test_port_vanishing_mid_run_one_line_complete_directory(tmp_path):
     s = json.loads((run / "summary.json").read_text())
     assert s["outcome"] == "bench failure" and s["bus"]["packets_in"] >= 1
     assert (run / "servos.csv").exists() and (run / "bus_capture.jsonl").exists()
+
+
+def test_replay_reproduces_a_lockstep_run(tmp_path):
+    """A lockstep run's capture replayed on its terrain and start: the same trajectory
+    and joint angles, row for row (measured: identical to the last digit written)."""
+    run, rep = tmp_path / "run", tmp_path / "replay"
+    subprocess.run([sys.executable, "-m", "bench.cli", "run", "--clock", "lockstep",
+                    "--terrain", "flat", "--duration", "2.5", "--distance", "0", "--no-mocap",
+                    "--no-plots", "--quiet", "--out", str(run)],
+                   cwd=REPO, check=True, capture_output=True, timeout=300)
+    r = subprocess.run([sys.executable, "-m", "bench.cli", "bus", "replay",
+                        str(run / "bus_capture.jsonl"), "--out", str(rep), "--no-plots"],
+                       cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    from bench.run.recorders.truth import read_truth
+    h, a = read_truth(run / "truth.csv")
+    h2, b = read_truth(rep / "truth.csv")
+    assert h == h2 and len(a) == len(b) > 200
+    assert np_max_abs(a[:, 0], b[:, 0]) == 0.0                 # the same sample times
+    cols = [h.index(c) for c in h if c not in ("sim_time", "wall_time")]
+    assert np_max_abs(a[:, cols], b[:, cols]) <= 1e-6
+    moved = np_max_abs(a[:1, cols], a[-1:, cols])
+    assert moved > 0.05                                         # it did walk
+    meta = json.loads((rep / "meta.json").read_text())
+    assert meta["kind"] == "replay" and meta["capture_kind"] == "run"
+
+
+def np_max_abs(a, b) -> float:
+    import numpy as np
+    return float(np.nanmax(np.abs(np.asarray(a) - np.asarray(b))))
+
+
+def test_twin_follows_a_simulated_real_robot(tmp_path):
+    """The "real" robot is a simulated one (``merbench serve`` on flat ground, the
+    bus on a pty); the twin, driven by the tapped writes, stays near it. The bound is
+    measured on this 2-core machine under the suite's load (joint RMS 0.19 rad at a
+    load average of 15, most of it the "real" world falling behind real time; docs/real-robot.md)."""
+    cfg = tmp_path / "fast.toml"
+    cfg.write_text(FAST)
+    link = tmp_path / "ttyREAL"
+    serve = subprocess.Popen([sys.executable, "-m", "bench.cli", "serve", "--terrain", "flat",
+                              "--start", "0,0,0", "--link", str(link), "--no-mocap",
+                              "--no-plots", "--quiet", "--out", str(tmp_path / "real")],
+                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for line in serve.stdout:
+            if line.startswith("waiting for a firmware"):
+                break
+        cmd = " ".join(reference_firmware("{port}", cfg, "--cycles", "2"))
+        p = tap(str(link), tmp_path / "run", "--firmware", cmd, "--twin", "--terrain", "flat",
+                "--start", "0,0,0")
+        out, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err
+    finally:
+        serve.send_signal(signal.SIGINT)
+        serve.communicate(timeout=60)
+    run = tmp_path / "run"
+    twin = json.loads((run / "summary.json").read_text())["twin"]
+    assert twin["samples"] > 20
+    assert twin["rms_rad"] < TWIN_RMS_BOUND_RAD, twin
+    assert (run / "sim_vs_real.png").stat().st_size > 10_000
+    table = (run / "sim_vs_real.csv").read_text().splitlines()[0].split(",")
+    assert "yaw_0_real" in table and "yaw_0_sim" in table
+
+
+TWIN_RMS_BOUND_RAD = 0.35
