@@ -34,7 +34,7 @@ import numpy as np
 
 from firmware_bridge.errors import MerbenchError
 
-from .frames import convert_points, convert_quat, motive_axes
+from .frames import MOTIVE_Z_UP, convert_points, convert_quat, motive_axes
 
 FORMAT_VERSION = "1.23"
 HEADER_KEYS = ("Format Version", "Take Name", "Capture Frame Rate", "Export Frame Rate",
@@ -111,7 +111,8 @@ class MotiveCsvWriter:
 
     # -- frames -----------------------------------------------------------------------
     def write_frame(self, time_s: float, markers: np.ndarray,
-                    rigid_body: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+                    rigid_body: tuple[np.ndarray, np.ndarray] | None = None,
+                    frame: int | None = None) -> None:
         """Append one frame.
 
         Args:
@@ -119,13 +120,16 @@ class MotiveCsvWriter:
             markers: (m, 3) world positions, m, NaN rows for missing markers.
             rigid_body: (position (3,), quaternion xyzw (4,)) in the world, or None when
                 not tracked this frame.
+            frame: its frame number (default: the rows written so far).
         """
-        row = [str(self.frames), f"{time_s:.6f}"]
+        row = [str(self.frames if frame is None else int(frame)), f"{time_s:.6f}"]
         if self.rigid_body is not None:
             if rigid_body is None:
                 row += [""] * 7
             else:
-                q = convert_quat(self.axes, rigid_body[1])
+                # Z-up is the world's axes: the quaternion as given (no round trip)
+                q = rigid_body[1] if self.axes is MOTIVE_Z_UP else \
+                    convert_quat(self.axes, rigid_body[1])
                 p = convert_points(self.axes, rigid_body[0])
                 row += _cells(q) + _cells(p)
         m = convert_points(self.axes, np.asarray(markers, dtype=float).reshape(-1, 3))
