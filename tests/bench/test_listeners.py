@@ -1,6 +1,7 @@
 """Every listener binds loopback unless the user names an address: the TCP bus, the
-MAVLink mocap stream and the reference firmware's telemetry socket beside it. Read from
-what the kernel says each socket is bound to (``/proc/net``), not from the code."""
+MAVLink mocap stream and the reference firmware's telemetry socket beside it, the NatNet
+server's command and data sockets. Read from what the kernel says each socket is bound
+to (``/proc/net``), not from the code."""
 
 from __future__ import annotations
 
@@ -117,23 +118,29 @@ def test_the_mavlink_stream_binds_loopback_or_the_interface_to_a_named_receiver(
 
 
 @pytest.mark.slow
-def test_a_run_with_mavlink_listens_on_loopback_only(tmp_path):
-    """The run's mocap stream and the reference firmware's telemetry socket (it hears
-    its copy of the stream on a port of its own), seen while the run goes."""
+def test_a_run_with_mavlink_and_natnet_listens_on_loopback_only(tmp_path):
+    """The run's mocap stream, the reference firmware's telemetry socket (it hears its
+    copy of the stream on a port of its own) and the NatNet server at its default
+    address (``--natnet`` alone), seen while the run goes."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.bind(("127.0.0.1", 1510))    # NatNet's default command port
+        except OSError:
+            pytest.skip("NatNet's default port 1510 is taken on this machine")
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sink.bind(("127.0.0.1", 0))
     out = tmp_path / "run"
     proc = subprocess.Popen([*MERBENCH, "run", "--clock", "lockstep", "--terrain", "flat",
                              "--duration", "3", "--distance", "0", "--quiet", "--no-plots",
                              "--mavlink", f"udpout:127.0.0.1:{sink.getsockname()[1]}",
-                             "--out", str(out)],
+                             "--natnet", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     seen: list[tuple[str, str]] = []
     try:
         end = time.monotonic() + 120
         while proc.poll() is None and time.monotonic() < end:
             seen = bound_sockets(tree(proc.pid))
-            if len([s for s in seen if s[0].startswith("udp")]) >= 2:
+            if len([s for s in seen if s[0].startswith("udp")]) >= 4:
                 break
             time.sleep(0.2)
         assert proc.wait(timeout=180) == 0, proc.stdout.read()
@@ -141,6 +148,6 @@ def test_a_run_with_mavlink_listens_on_loopback_only(tmp_path):
         if proc.poll() is None:
             proc.kill()
         sink.close()
-    assert len([s for s in seen if s[0].startswith("udp")]) >= 2, seen
+    assert len([s for s in seen if s[0].startswith("udp")]) >= 4, seen
     assert all(ipaddress.ip_address(a).is_loopback for _, a in seen), seen
     assert json.loads((out / "summary.json").read_text())["mocap"]
