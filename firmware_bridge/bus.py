@@ -85,6 +85,7 @@ class Bus:
         self._last_tick = -float("inf")
         self.wake_lead = wake_lead
         self.latency = ReplyLatency()   # how late each request's replies went out
+        self._session = transport.session
 
     @property
     def timing(self) -> str:
@@ -112,6 +113,12 @@ class Bus:
     def service(self, now: float) -> None:
         """One non-blocking cycle at monotonic time ``now`` (see the module docstring)."""
         data = self.transport.read_available()
+        if self.transport.session != self._session:
+            # a new client replaced the old one (TCP): the replies still queued for the
+            # old one are not the new one's
+            self._session = self.transport.session
+            self.scheduler.clear()
+            self.latency.forget()
         if data:
             self.requests += 1
             self.bytes_in += len(data)

@@ -43,6 +43,10 @@ class ReplyLatency:
     def requested(self, read_at: float, done_due: float) -> None:
         self._open.append(max(done_due, read_at))
 
+    def forget(self) -> None:
+        """Drop the requests whose replies will never be written (their client left)."""
+        self._open.clear()
+
     def written(self, now: float, at: float) -> None:
         op = self._open
         while op and op[0] <= now:

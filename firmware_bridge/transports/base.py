@@ -23,6 +23,9 @@ class Transport:
     url: str = ""
     #: The URL grammar of the backend, restated in every URL error.
     grammar: str = ""
+    #: Counts the clients that replaced another (TCP); what was pending for the old
+    #: client is not the new one's. A pty or a serial port keeps 0.
+    session: int = 0
 
     def __init__(self) -> None:
         self._closed = False

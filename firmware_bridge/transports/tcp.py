@@ -6,8 +6,10 @@ URL grammar::
 
 ``HOST`` is the address to bind (``127.0.0.1`` unless the user names another: the bench
 listens on loopback by default); ``PORT`` 0 picks a free port (see ``address``). One
-client at a time: a new connection replaces the old one, as when a firmware restarts.
-Bytes written while no client is connected are dropped, like bytes on an idle wire.
+client at a time: a new connection replaces the old one, which is closed (it reads end
+of file), as when a firmware restarts (docs/bus.md, "Clients over TCP"). Bytes written
+while no client is connected, or that a client which does not read has no room for,
+are dropped, like bytes on an idle wire; the bus never waits for a client.
 TCP carries no baud rate, so ``baud`` is None and the bus never goes silent for it.
 
 pyserial's ``socket://`` client leaves Nagle's algorithm on, so its second small write
@@ -26,6 +28,10 @@ from ..errors import TransportError
 from .base import Transport
 
 _QUICKACK = getattr(socket, "TCP_QUICKACK", None)   # Linux only
+# Bytes read a call at most: 40 ms of a 1 Mbps wire, several of the largest packets. A
+# client flooding the socket is then served in bounded pieces, and a new client is
+# accepted between them.
+READ_LIMIT = 4096
 GRAMMAR = "tcp://HOST:PORT (e.g. tcp://127.0.0.1:7000; port 0 picks a free one)"
 
 
@@ -57,6 +63,7 @@ class TcpTransport(Transport):
         self.address: tuple[str, int] = self._listener.getsockname()[:2]
         self.url = f"tcp://{self._format_host(self.address[0])}:{self.address[1]}"
         self._client: socket.socket | None = None
+        self.dropped = 0        # reply bytes a client that did not read never got
         self._poll = select.epoll()
         self._poll.register(self._listener.fileno(), select.EPOLLIN)
 
@@ -94,9 +101,11 @@ class TcpTransport(Transport):
                 sock, _ = self._listener.accept()
             except (BlockingIOError, InterruptedError):
                 return
+            if self._client is not None:
+                self.session += 1
             self._drop_client()
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # no Nagle delay
-            sock.setblocking(True)
+            sock.setblocking(False)
             self._client = sock
             self._poll.register(sock.fileno(), select.EPOLLIN)
 
@@ -111,9 +120,10 @@ class TcpTransport(Transport):
         if self._client is None:
             return b""
         chunks = []
-        while True:
+        room = READ_LIMIT
+        while room > 0:
             try:
-                chunk = self._client.recv(65536, socket.MSG_DONTWAIT)
+                chunk = self._client.recv(room, socket.MSG_DONTWAIT)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:                       # reset by the peer
@@ -123,17 +133,31 @@ class TcpTransport(Transport):
                 self._drop_client()
                 break
             chunks.append(chunk)
-        if chunks and _QUICKACK is not None:
+            room -= len(chunk)
+        # the client may have sent its last bytes and gone in one read (then it is None)
+        if chunks and _QUICKACK is not None and self._client is not None:
             self._client.setsockopt(socket.IPPROTO_TCP, _QUICKACK, 1)
         return b"".join(chunks)
 
     def _write(self, data: bytes) -> None:
         if self._client is None:
             return
-        try:
-            self._client.sendall(data)
-        except OSError:
-            self._drop_client()
+        view = memoryview(data)
+        while view:
+            try:
+                n = self._client.send(view, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                # The client does not read and its buffers are full: drop the rest, as
+                # bytes on a wire nobody listens to are lost (a blocking send would stop
+                # the whole bus, and every later client, behind this one).
+                self.dropped += len(view)
+                return
+            except InterruptedError:
+                continue
+            except OSError:
+                self._drop_client()
+                return
+            view = view[n:]
 
     def _close(self) -> None:
         self._drop_client()
