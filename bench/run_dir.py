@@ -13,12 +13,16 @@ Layout (``runs/<UTC stamp>-<label>/``)::
 Crash safety: events are flushed as they are written; CSV logs are flushed by
 ``RunDirectory.flush_if_due()`` (the run loop calls it each step) and on close; JSON
 files are replaced atomically (temp file, fsync, rename), so a reader never sees half
-of one.
+of one. A new directory appears whole (made under a temporary name, then renamed).
+A full disk: the directory holds ``RESERVE_BYTES`` in ``.reserve`` from its start and
+gives them back when a write fails (``release_reserve``), so the run's last event and
+its final summary still fit; closing a log on a full disk loses only what did not fit.
 """
 
 from __future__ import annotations
 
 import csv
+import errno
 import json
 import os
 import platform
@@ -32,6 +36,10 @@ from typing import Any, Iterable
 
 from firmware_bridge.eeprom_store import write_atomic
 from firmware_bridge.errors import MerbenchError
+
+
+RESERVE_NAME = ".reserve"   # space held for the end of a run on a disk that fills up
+RESERVE_BYTES = 256 * 1024  # the summary and the last events, many times over
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
@@ -72,10 +80,31 @@ class CsvLog:
             self._file.flush()
 
     def close(self) -> None:
-        if not self._file.closed:
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
+        _close_file(self._file)
+
+
+def _close_file(f) -> None:
+    """Flush, fsync and close ``f``; on a full disk what did not fit is lost, and the
+    file is closed all the same (what was written before stays readable)."""
+    if f.closed:
+        return
+    try:
+        f.flush()
+        os.fsync(f.fileno())
+    except OSError as e:
+        if not disk_full(e):
+            raise
+    finally:
+        try:
+            f.close()
+        except OSError:
+            pass
+
+
+def disk_full(e: BaseException) -> bool:
+    """Whether ``e`` says a file could not grow: no space, over the file-size limit
+    (RLIMIT_FSIZE) or over quota."""
+    return isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)
 
 
 class EventLog:
@@ -87,20 +116,23 @@ class EventLog:
         self._clock_sim = clock_sim
         self._t0 = time.monotonic()
         self.counts: dict[str, int] = {}
+        self.lost = 0               # events a full disk had no room for
 
     def emit(self, kind: str, **fields: Any) -> None:
         rec = {"t_sim": round(float(self._clock_sim()), 6),
                "t_wall": round(time.monotonic() - self._t0, 6), "kind": kind}
         rec.update(fields)
-        self._file.write(json.dumps(rec, default=_json_default) + "\n")
-        self._file.flush()
         self.counts[kind] = self.counts.get(kind, 0) + 1
+        try:
+            self._file.write(json.dumps(rec, default=_json_default) + "\n")
+            self._file.flush()
+        except OSError as e:        # a full disk: counted in the summary, not written
+            if not disk_full(e):
+                raise
+            self.lost += 1
 
     def close(self) -> None:
-        if not self._file.closed:
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
+        _close_file(self._file)
 
 
 class RunDirectory:
@@ -138,6 +170,7 @@ class RunDirectory:
             self.path.mkdir(parents=True, exist_ok=not fresh)
             self.events = EventLog(self.path / "events.jsonl")
             self.write_summary()
+            self._reserve()
             if fresh:
                 os.rename(self.path, final)
         except OSError as e:
@@ -147,6 +180,28 @@ class RunDirectory:
                 shutil.rmtree(self.path, ignore_errors=True)
         self.path = final
         self.events.path = final / "events.jsonl"
+        self.reserve = final / RESERVE_NAME
+
+    def _reserve(self) -> None:
+        """Hold ``RESERVE_BYTES`` of the disk in a file of its own, given back when the
+        disk fills: the last event and the final summary then still fit."""
+        with open(self.path / RESERVE_NAME, "wb") as f:
+            try:
+                os.posix_fallocate(f.fileno(), 0, RESERVE_BYTES)
+            except OSError:
+                f.write(bytes(RESERVE_BYTES))
+
+    def release_reserve(self, keep: int = 0) -> None:
+        """Give the reserved space back, all but ``keep`` bytes of it: the disk is full
+        (keep some for the final summary, as the other logs take what is freed), or
+        the run is over."""
+        try:
+            if keep:
+                os.truncate(self.reserve, min(keep, self.reserve.stat().st_size))
+            else:
+                self.reserve.unlink()
+        except FileNotFoundError:
+            pass
 
     # -- files -------------------------------------------------------------------
     def file(self, name: str) -> Path:
@@ -188,6 +243,7 @@ class RunDirectory:
         for log in self._logs.values():
             log.close()
         self.events.close()
+        self.release_reserve()
         self.write_summary(**summary, status="interrupted" if interrupted else "completed",
                            interrupted=interrupted)
 

@@ -15,6 +15,8 @@ kernel's pty hand-off), so the lateness here is a lower bound on the firmware's 
 
 from __future__ import annotations
 
+from array import array
+
 from collections import deque
 from typing import Any
 
@@ -36,7 +38,7 @@ class ReplyLatency:
     def __init__(self, timeout_s: float = SDK_PACKET_TIMEOUT_S):
         self.timeout_s = timeout_s
         self._open: deque[float] = deque()
-        self._late_s: list[float] = []
+        self._late_s = array("d")      # every request's, 8 bytes each, for the run
         self.over_timeout = 0
         self.late: list[tuple[float, float]] = []
 
@@ -68,7 +70,7 @@ class ReplyLatency:
     def summary(self) -> dict[str, Any]:
         """p50, p99, max (ms) over every request answered, and how many replies were
         later than the SDK's packet timeout."""
-        late = np.asarray(self._late_s, float) * 1e3
+        late = np.array(self._late_s, float) * 1e3
         out: dict[str, Any] = {"count": int(late.size), "over_sdk_timeout": self.over_timeout,
                                "sdk_timeout_ms": round(self.timeout_s * 1e3, 3)}
         if late.size:

@@ -11,6 +11,8 @@ Typical use by the run loop::
 
 from __future__ import annotations
 
+from array import array
+
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -49,20 +51,23 @@ class ErrorStats:
         self.names = names
         self.frames = 0
         self.seen = np.zeros(len(names), dtype=int)
-        self._errors: list[np.ndarray] = []
-        self._body_errors: list[float] = []
+        # every error, for the RMS and p95: flat doubles (a small array a frame cost
+        # ~110 bytes of overhead each, and grew an hour's run by tens of MiB)
+        self._errors = array("d")
+        self._body_errors = array("d")
 
     def add(self, measured: np.ndarray, truth: np.ndarray, body=None, body_truth=None):
         self.frames += 1
         ok = ~np.isnan(measured).any(axis=1)
         self.seen += ok
-        self._errors.append(np.linalg.norm(measured[ok] - truth[ok], axis=1))
+        self._errors.frombytes(np.linalg.norm(measured[ok] - truth[ok], axis=1)
+                               .astype(float).tobytes())
         if body is not None and body_truth is not None:
             self._body_errors.append(float(np.linalg.norm(body[0] - body_truth)))
 
     def summary(self) -> dict[str, Any]:
         """Visibility fraction per marker; error RMS and 95th percentile in m."""
-        err = np.concatenate(self._errors) if self._errors else np.zeros(0)
+        err = np.array(self._errors, float)
         frac = self.seen / self.frames if self.frames else np.zeros(len(self.names))
         out: dict[str, Any] = {
             "frames": self.frames,

@@ -4,7 +4,7 @@
 | code | outcome | when |
 |---|---|---|
 | 0 | completed | a stop rule was met (duration, distance, the terrain's edge) or the firmware exited 0; for ``serve``, Ctrl-C |
-| 1 | bench failure | the bus process died, the bench failed (also any unexpected error, which Python exits 1 with), or the run stopped at its first check (t = 0: nothing ran) |
+| 1 | bench failure | the bus process died, the bench failed (also any unexpected error, which Python exits 1 with), the disk filled up, or the run stopped at its first check (t = 0: nothing ran) |
 | 2 | bad input | a bad argument, spec or port: one line, nothing written |
 | 3 | firmware failure | the firmware exited non-zero or was killed by a signal, or exited 0 at the run's first check, or, told to stop after a stop rule, exited non-zero (a signal the bench sent is no failure) |
 | 130 | interrupted | SIGINT or SIGTERM stopped ``merbench run`` |
@@ -60,6 +60,9 @@ def outcome(stop: Stop | None, first_check: bool, interrupt_completes: bool = Fa
                        "interrupted")
     if r in (StopReason.FIRMWARE_CRASHED, StopReason.FIRMWARE_HUNG):
         return Outcome(ExitCode.FIRMWARE_FAILURE, "the firmware failed")
+    if r is StopReason.DISK_FULL:
+        return Outcome(ExitCode.BENCH_FAILURE,
+                       "the disk filled up; the logs end there (events.jsonl: disk_full)")
     if r in (StopReason.ERROR, StopReason.END):
         return Outcome(ExitCode.BENCH_FAILURE, "the bench failed (events.jsonl says how)")
     if first_check:

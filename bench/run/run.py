@@ -34,7 +34,7 @@ from ..firmware_config import FILE_NAME as FIRMWARE_CONFIG, reference_firmware_c
 from ..firmware_process import FirmwareProcess, describe_exit
 from ..mocap.recorder import MavlinkConfig
 from ..mocap.natnet_stream import NatNetConfig
-from ..run_dir import RunDirectory
+from ..run_dir import RESERVE_BYTES, RunDirectory, disk_full
 from firmware_bridge.vtime.lockstep import FirmwareHung
 
 from .clock import Clock, parse_clock
@@ -234,9 +234,16 @@ class Run:
             self.stop = Stop(StopReason.FIRMWARE_HUNG, rig.world.time)
             self.rd.events.emit("firmware_hung", message=str(e))
             self.clock.release()
+        except OSError as e:
+            if not disk_full(e):
+                self._error(e)
+                raise
+            # the disk is full: the reserve makes room for this event and the summary
+            self.stop = Stop(StopReason.DISK_FULL, rig.world.time)
+            self.rd.release_reserve(keep=RESERVE_BYTES // 2)
+            self.rd.events.emit("disk_full", file=e.filename, message=e.strerror or str(e))
         except Exception as e:
-            self.stop = Stop(StopReason.ERROR, rig.world.time)
-            self.rd.events.emit("error", message=f"{type(e).__name__}: {e}")
+            self._error(e)
             raise
         finally:
             try:
@@ -250,10 +257,15 @@ class Run:
                     signal.signal(s, h)
         return RunResult(self.rd.path, summary, int(self.outcome.code))
 
+    def _error(self, e: BaseException) -> None:
+        self.stop = Stop(StopReason.ERROR, self.rig.world.time)
+        self.rd.events.emit("error", message=f"{type(e).__name__}: {e}")
+
     def _watch_leftovers(self) -> None:
         """Start the reaper: should this process be killed outright, it stops the
         firmware and removes the clock's channel and the pty link."""
         self.reaper = Reaper()
+        self.reaper.remove(self.rd.reserve)
         for path in self.clock.leftovers():
             self.reaper.remove(path)
         for path, target in self.rig.leftovers():
@@ -338,6 +350,14 @@ class Run:
             return None
         if fw.poll() is not None:
             return fw.stop()
+        if self.stop is not None and self.stop.reason is StopReason.DISK_FULL:
+            # no more steps (their logs have nowhere to go): stop it off the clock
+            self.rd.events.emit("firmware_stop", reason=self.stop.reason.value)
+            self.clock.release()
+            code = fw.stop(grace=SHUTDOWN_GRACE_S)
+            self.rd.events.emit("firmware_exit" if code == 0 else "firmware_crash", code=code,
+                                how=describe_exit(code), during="shutdown")
+            return code
         reason = self.stop.reason.value if self.stop is not None else "end"
         self.rd.events.emit("firmware_stop", reason=reason)
         self.clock.terminate_firmware(fw)
@@ -368,11 +388,12 @@ class Run:
                                interrupt_completes=not self.cfg.wait_for_firmware,
                                shutdown_code=fw_code)
         summary = self._summary(t_stop, fw_code, bus_final, counts, scheduler)
-        interrupted = self.stop is not None and self.stop.reason in (StopReason.INTERRUPTED,
-                                                                     StopReason.ERROR)
+        interrupted = self.stop is not None and self.stop.reason in (
+            StopReason.INTERRUPTED, StopReason.ERROR, StopReason.DISK_FULL)
         self.rd.close(summary, interrupted=interrupted)
         try:
-            self._plots()
+            if self.stop is None or self.stop.reason is not StopReason.DISK_FULL:
+                self._plots()
         except Exception as e:  # a plot failing must not lose the run
             self.rd.write_summary(plot_error=str(e))
         self.clock.close()

@@ -5,7 +5,7 @@
 order: the bus process died; the firmware exited (0) or crashed (any other code, or a
 signal); the sim time reached ``duration``; the head went ``distance`` forward; the
 head left the terrain. An interruption (SIGINT/SIGTERM) and an error inside the bench
-are reasons the run itself gives (``StopReason.INTERRUPTED``, ``ERROR``).
+are reasons the run itself gives (``StopReason.INTERRUPTED``, ``ERROR``, ``DISK_FULL``).
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ class StopReason(str, Enum):
     TERRAIN_EDGE = "terrain edge"
     INTERRUPTED = "interrupted"
     ERROR = "error"
+    DISK_FULL = "disk full"            # a log could not be written (ENOSPC, EFBIG, EDQUOT)
     END = "end"
 
     def __str__(self) -> str:

@@ -7,6 +7,8 @@ part is the contact matrix (``matrix``), from which the duty factor is measured.
 
 from __future__ import annotations
 
+from array import array
+
 from pathlib import Path
 from typing import Sequence
 
@@ -36,7 +38,7 @@ class ContactRecorder(Recorder):
         self.bits = [robot.hub_bit(f) for f in world.foot_names]
         self.log = rd.csv(NAME, columns(world.foot_names))
         self.schedule = Schedule(RATE_HZ)
-        self.rows: list[np.ndarray] = []
+        self.rows = bytearray()         # one byte a foot a sample, for the whole run
 
     def record(self, t: float, wall: float) -> None:
         if not self.schedule.due(t):
@@ -44,9 +46,10 @@ class ContactRecorder(Recorder):
         c = self.world.foot_contacts()
         mask = int(sum(1 << b for b, on in zip(self.bits, c) if on))
         self.log.write([f"{t:.6f}", mask, *(int(v) for v in c)])
-        self.rows.append(np.asarray(c, bool))
+        self.rows += bytes(bool(v) for v in c)
 
     def matrix(self) -> tuple[np.ndarray, np.ndarray]:
         """(sample times (n,) s, contacts (n, feet) bool) recorded so far."""
-        m = np.asarray(self.rows, bool).reshape(-1, len(self.world.foot_names))
+        m = np.frombuffer(bytes(self.rows), np.uint8).astype(bool).reshape(
+            -1, len(self.world.foot_names))
         return np.arange(len(m)) / RATE_HZ, m

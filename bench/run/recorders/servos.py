@@ -8,6 +8,8 @@ found.
 
 from __future__ import annotations
 
+from array import array
+
 from pathlib import Path
 from typing import Sequence
 
@@ -37,7 +39,7 @@ class ServoRecorder(Recorder):
         self.world = world
         self.log = rd.csv(NAME, columns(world.joint_names))
         self.schedule = Schedule(RATE_HZ)
-        self.goal0: list[float] = []
+        self.goal0 = array("d")         # 8 bytes a sample for the whole run
 
     def record(self, t: float, wall: float) -> None:
         if not self.schedule.due(t):
@@ -51,5 +53,5 @@ class ServoRecorder(Recorder):
 
     def goals(self) -> tuple[np.ndarray, np.ndarray]:
         """(sample times (n,) s, the first joint's goal (n,) rad) recorded so far."""
-        g = np.asarray(self.goal0, float)
+        g = np.array(self.goal0, float)
         return np.arange(len(g)) / RATE_HZ, g

@@ -9,6 +9,8 @@ link, module_0, not its inertial frame), then one column per joint in robot-spec
 
 from __future__ import annotations
 
+from array import array
+
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -42,8 +44,11 @@ class TruthRecorder(Recorder):
         self.log = rd.csv(NAME, columns(world.joint_names))
         self.schedule = Schedule(RATE_HZ)
         self.on_row = on_row
-        self.t: list[float] = []
-        self.xy: list[tuple[float, float]] = []
+        # what the summary needs, kept for the whole run: flat arrays of doubles (8 bytes
+        # a number; lists of floats and tuples took ~100 bytes a sample, and an hour's
+        # run grew by hundreds of MiB)
+        self.t = array("d")
+        self.xy = Points()
 
     def record(self, t: float, wall: float) -> None:
         if not self.schedule.due(t):
@@ -59,4 +64,27 @@ class TruthRecorder(Recorder):
 
     def path(self) -> tuple[np.ndarray, np.ndarray]:
         """(sample times (n,) s, head positions (n, 2) m) recorded so far."""
-        return np.asarray(self.t, float), np.asarray(self.xy, float).reshape(-1, 2)
+        return np.array(self.t, float), self.xy.array()
+
+
+class Points:
+    """A growing list of (x, y) pairs in two arrays of doubles: ``append((x, y))``,
+    ``len``, ``points[i] -> (x, y)``, ``array() -> (n, 2)``."""
+
+    def __init__(self) -> None:
+        self.x, self.y = array("d"), array("d")
+
+    def append(self, p) -> None:
+        self.x.append(p[0])
+        self.y.append(p[1])
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    def __getitem__(self, i: int) -> tuple[float, float]:
+        return (self.x[i], self.y[i])
+
+    def array(self) -> np.ndarray:
+        # copies: a view would lock the arrays against growing
+        return np.stack([np.array(self.x, float), np.array(self.y, float)],
+                        axis=1).reshape(-1, 2)
