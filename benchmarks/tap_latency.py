@@ -102,8 +102,13 @@ def main() -> int:
         finally:
             tap.send_signal(2)
             tap.communicate(timeout=60)
+        try:
+            import json
+            scheduler = json.loads((Path(tmp) / "run" / "summary.json").read_text())["scheduler"]
+        except (OSError, ValueError, KeyError):
+            scheduler = "unknown"
     print(f"{args.samples} samples per direction; load average {os.getloadavg()[0]:.1f} "
-          f"on {os.cpu_count()} CPUs")
+          f"on {os.cpu_count()} CPUs; the tap ran at {scheduler}")
     print(f"{'direction':<14} {'direct p50':>11} {'direct p99':>11} {'tap p50':>9} {'tap p99':>9}"
           f" {'added p50':>10} {'added p99':>10}   (ms)")
     for k in direct:
