@@ -148,7 +148,7 @@ def test_rebuilt_servos_and_contacts_match_the_far_bus(tmp_path):
     body, legs = ids[:len(ids) // 3], ids[len(ids) // 3:]
     with FarBus() as far:
         far.by_id[robot.hub_id].state_source = lambda: ContactState(mask=0b101)
-        p = tap(far.path, tmp_path / "run")
+        p = tap(far.path, tmp_path / "run", "--decode")
         c = Client(wait_port(p))
         try:
             c.xfer(encode_instruction(ids[0], Instruction.PING), 1)
@@ -157,7 +157,7 @@ def test_rebuilt_servos_and_contacts_match_the_far_bus(tmp_path):
                 u16(addr) + u16(n) + b"".join(bytes([i]) + v.to_bytes(n, "little")
                                               for i, v in vals.items()))
             c.xfer(sync(64, 1, {i: 1 for i in ids}))
-            goals = {i: 2048 + 37 * k - 400 for k, i in enumerate(ids)}
+            goals = {i: 2048 + 3 * k - 50 for k, i in enumerate(ids)}
             c.xfer(sync(116, 4, goals))
             end = time.monotonic() + 20
             while time.monotonic() < end and any(
@@ -184,6 +184,10 @@ def test_rebuilt_servos_and_contacts_match_the_far_bus(tmp_path):
         out, err = p.communicate(timeout=60)
         assert p.returncode == 0, err
         assert all(far.reg(i, "Torque Enable") == 0 for i in ids)
+    # --decode: one line a transaction, live, in the project's decoder's words
+    assert f"PING           id {ids[0]}" in out
+    assert any(x.split()[1:2] == ["FAST_SYNC_READ"] and "Present Position=" in x
+               for x in out.splitlines())
     run = tmp_path / "run"
     meta = json.loads((run / "meta.json").read_text())
     assert meta["kind"] == "real"
