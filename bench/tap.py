@@ -17,7 +17,10 @@
 4. safe stop, unless ``safe_stop`` is off: SYNC WRITE Torque Enable = 0 to every ID
    seen, twice, then a SYNC READ of Torque Enable to confirm (``safe_stop`` event with
    the IDs confirmed off); a real robot must not keep pushing at its last goal;
-5. with ``twin``, the simulated robot beside the real one (``bench.twin``).
+5. with ``twin``, the simulated robot beside the real one (``bench.twin``);
+6. with ``natnet``, a Motive's NatNet stream recorded as ``mocap.csv`` on the tap's
+   clock (``bench.mocap.natnet_record``); no Motive answering ends the run before the
+   firmware starts (exit 2, one line).
 
 A port that vanishes mid-run (``port_lost``) ends the run the same way, but for the
 safe stop (nothing to send it on): exit 1, one line.
@@ -80,6 +83,9 @@ class TapConfig:
     plots: bool = True
     progress: bool = True
     rt_priority: int = 50               # SCHED_FIFO while forwarding, when permitted (0: normal)
+    natnet: str | None = None           # a Motive's NatNet command address HOST[:PORT] to record
+    natnet_local: str = "127.0.0.1"     # ... this machine's address on Motive's network
+    natnet_multicast: str | None = None  # ... the group, when Motive streams multicast
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -119,6 +125,8 @@ class TapRun:
         self.port_error: PortError | None = None
         self.firmware: FirmwareProcess | None = None
         self.twin = None
+        self.natnet = None
+        self.start_error: MerbenchError | None = None
 
     # -- set-up -------------------------------------------------------------------------
     def execute(self) -> dict[str, Any]:
@@ -139,6 +147,7 @@ class TapRun:
         rd = RunDirectory(self.cfg.runs_root, label=f"real-{self.robot.name}",
                           path=self.cfg.run_dir)
         self.t0 = time.monotonic()
+        self.t0_unix = time.time()      # when the tap's clock read 0 (aligns a Motive export)
         rd.events._clock_sim = lambda: time.monotonic() - self.t0
         return rd
 
@@ -148,6 +157,7 @@ class TapRun:
                        "bus": {"port": cfg.port, "baud": cfg.baud, "link": cfg.link,
                                "safe_stop": cfg.safe_stop},
                        "firmware": cfg.firmware, "twin": cfg.twin,
+                       "started_unix": round(self.t0_unix, 6),
                        "config": {k: (str(v) if isinstance(v, Path) else v)
                                   for k, v in cfg.__dict__.items()}, **more})
 
@@ -187,6 +197,8 @@ class TapRun:
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         fw_code = None
         try:
+            if cfg.natnet:      # first: its client's threads stay at normal priority
+                self._start_natnet()
             # the tap forwards at real-time priority where permitted: on a loaded machine a
             # normal process waits milliseconds to run, and every reply with it (children,
             # the firmware and the twin, start normal: SCHED_RESET_ON_FORK)
@@ -222,6 +234,25 @@ class TapRun:
         if self.port_error is not None:
             raise TapFailure(str(self.port_error), ExitCode.BENCH_FAILURE)
         return summary
+
+    def _start_natnet(self) -> None:
+        """Record the Motive's stream into mocap.csv on the tap's clock."""
+        from .mocap.natnet_record import NatNetRecorder
+        from .mocap.recorder import CSV_NAME
+
+        cfg, rd = self.cfg, self.rd
+        self.natnet = NatNetRecorder(rd.file(CSV_NAME), cfg.natnet, local=cfg.natnet_local,
+                                     multicast=cfg.natnet_multicast,
+                                     clock=lambda: time.monotonic() - self.t0,
+                                     take_name=rd.path.name)
+        try:
+            self.natnet.start()
+        except MerbenchError as e:
+            rd.events.emit("natnet_error", server=cfg.natnet, message=str(e))
+            self.stop_reason = "no NatNet server"
+            self.start_error = e
+            raise TapFailure(str(e), ExitCode.BAD_INPUT) from None
+        rd.events.emit("natnet_connected", server=cfg.natnet)
 
     # -- the loop -----------------------------------------------------------------------
     def _on_signal(self, signum, frame) -> None:
@@ -332,6 +363,8 @@ class TapRun:
         reason = self.stop_reason or "end"
         if self.port_error is not None:
             code, why = ExitCode.BENCH_FAILURE, f"the port was lost: {self.port_error}"
+        elif self.start_error is not None:
+            code, why = ExitCode.BAD_INPUT, str(self.start_error)
         elif reason == "interrupted":
             code, why = (ExitCode.INTERRUPTED if cfg.firmware else ExitCode.COMPLETED), reason
         elif fw_code not in (None, 0) and reason == "firmware exited":
@@ -365,6 +398,11 @@ class TapRun:
             "events": dict(rd.events.counts),
             "outcome": OUTCOME[code], "outcome_why": why, "exit_code": int(code),
         }
+        if self.natnet is not None:
+            try:
+                summary["mocap"] = self.natnet.close()
+            except Exception as e:   # nor the mocap
+                summary["mocap"] = {"error": f"{type(e).__name__}: {e}"}
         if self.twin is not None:
             if cfg.progress:
                 print("waiting for the twin to catch up with the real run...", file=sys.stderr,

@@ -1,7 +1,8 @@
 """``merbench tap``: record a real robot's bus through a transparent tap (``bench.tap``).
 
 ``merbench tap --port /dev/ttyUSB0 [--baud B] [--firmware CMD | --link PATH] [--decode]
-[--no-safe-stop] [--twin [--terrain T] [--start X,Y,YAW]]``
+[--no-safe-stop] [--twin [--terrain T] [--start X,Y,YAW]] [--natnet HOST[:PORT]
+[--natnet-local IP] [--natnet-multicast [GROUP]]]``
 """
 
 from __future__ import annotations
@@ -39,6 +40,14 @@ def register(subparsers) -> None:
     tap.add_argument("--rt-priority", type=int, default=50, metavar="N",
                      help="SCHED_FIFO priority of the tap while it forwards, when permitted "
                           "(default 50; 0: normal scheduling)")
+    tap.add_argument("--natnet", metavar="ADDR", default=None,
+                     help="record a Motive's NatNet stream (its command address HOST[:PORT], "
+                          "port 1510 by default) as mocap.csv on the tap's clock")
+    tap.add_argument("--natnet-local", metavar="IP", default="127.0.0.1",
+                     help="with --natnet, this machine's address on Motive's network")
+    tap.add_argument("--natnet-multicast", nargs="?", const="239.255.42.99", default=None,
+                     metavar="GROUP", help="with --natnet, Motive streams multicast to GROUP "
+                     "(default 239.255.42.99)")
     tap.add_argument("--quiet", action="store_true", help="no progress line")
     tap.set_defaults(func=cmd_tap)
 
@@ -54,7 +63,15 @@ def cmd_tap(args) -> int:
                     run_dir=Path(args.out) if args.out else None, decode=args.decode,
                     safe_stop=not args.no_safe_stop, twin=args.twin, terrain=args.terrain,
                     start=_start(args.start), seed=args.seed, plots=not args.no_plots,
-                    progress=not args.quiet, rt_priority=args.rt_priority)
+                    progress=not args.quiet, rt_priority=args.rt_priority,
+                    natnet=args.natnet, natnet_local=args.natnet_local,
+                    natnet_multicast=args.natnet_multicast)
+    if cfg.natnet is not None:
+        from ..mocap.natnet_stream import NatNetConfig
+
+        NatNetConfig(cfg.natnet, cfg.natnet_multicast).check()   # before the port opens
+    elif cfg.natnet_multicast is not None:
+        raise MerbenchError("--natnet-multicast needs --natnet ADDR")
 
     def ready(port: str, run_dir) -> None:
         print(f"tap port: {port}\nrun directory: {run_dir}", flush=True)
@@ -91,5 +108,10 @@ def _print(s, run_dir) -> None:
                      f"{twin['worst_joint']} {twin['worst_rms_rad']:.4f} rad)")
     elif twin:
         lines.append(f"twin            {twin.get('error', 'no data')}")
+    m = s.get("mocap")
+    if m:
+        lines.append(f"mocap           {m['frames']} NatNet frames from {m['server']} "
+                     f"({m['lost']} lost) into mocap.csv" if "frames" in m else
+                     f"mocap           {m.get('error')}")
     lines.append(f"outcome         {s['outcome']} (exit {s['exit_code']}): {s['outcome_why']}")
     print("\n".join(lines))

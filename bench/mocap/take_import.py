@@ -6,8 +6,8 @@ its rows on the run's clock, and makes the run's summary and plots use it:
 
 - time: run time = take time + offset. The offset is ``offset`` when given, else the
   take's ``Capture Start Time`` (the Motive PC's local time, to the millisecond) minus
-  the run's start (``meta.json``: ``started_unix``, else ``created_utc``, to the second),
-  so give it when the two PCs' clocks differ or a second matters. Rows outside the run
+  the run's start (``meta.json``: ``started_unix``, which ``merbench tap`` writes, else
+  ``created_utc``, to the second), so give it when the two PCs' clocks differ. Rows outside the run
   (before 0 s, after its ``sim_time_s``) are dropped and counted;
 - units: the export's ``Length Units`` (Meters, Centimeters or Millimeters) -> metres;
 - summary: a ``mocap`` part (source, take, offset, frames, the rigid body's tracked

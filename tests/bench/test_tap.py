@@ -394,3 +394,79 @@ def test_twin_follows_a_simulated_real_robot(tmp_path):
 
 
 TWIN_RMS_BOUND_RAD = 0.35
+
+
+def test_natnet_recorded_into_the_tap_run_on_its_clock(tmp_path):
+    """``--natnet``: a NatNet server (the bench's own, streaming the emulated rig at
+    120 Hz from a thread) recorded by the tap into the run's mocap.csv, on the tap's
+    clock; with nobody streaming the tap ends before it forwards, exit 2, one line."""
+    import socket
+
+    import numpy as np
+
+    from bench.mocap.motive_csv import read_motive_csv
+    from bench.mocap.recorder import MocapRecorder
+    from bench.mocap.replay import ReplayScene
+    from bench.mocap.rig import auto_rig
+    from bench.robot import urdf_file
+
+    def free_pair() -> int:
+        while True:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as a:
+                a.bind(("127.0.0.1", 0))
+                port = a.getsockname()[1]
+                try:
+                    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as b:
+                        b.bind(("127.0.0.1", port + 1))
+                        return port
+                except OSError:
+                    continue
+
+    spec = load_robot(ROBOT)
+    world = ReplayScene(urdf_file(spec), spec.joint_names())
+    port = free_pair()
+    (tmp_path / "motive").mkdir()
+    mocap = MocapRecorder(auto_rig((0.0, 1.2, -0.3, 0.3), top=0.2), spec, world,
+                          tmp_path / "motive", natnet=f"127.0.0.1:{port}")
+    stop = threading.Event()
+
+    def motive():
+        t0, k = time.monotonic(), 0
+        while not stop.is_set():
+            mocap.natnet.server.poll()
+            if time.monotonic() - t0 >= k / 120:
+                mocap.capture(k / 120)
+                k += 1
+            time.sleep(0.001)
+
+    thread = threading.Thread(target=motive, daemon=True)
+    thread.start()
+    try:
+        with FarBus() as far:
+            p = tap(far.path, tmp_path / "run", "--natnet", f"127.0.0.1:{port}")
+            wait_port(p)
+            time.sleep(2.0)
+            p.send_signal(signal.SIGINT)
+            out, err = p.communicate(timeout=60)
+            assert p.returncode == 0, err
+    finally:
+        stop.set()
+        thread.join(5)
+        mocap.close()
+        world.close()
+    run = tmp_path / "run"
+    s = json.loads((run / "summary.json").read_text())
+    got = read_motive_csv(run / "mocap.csv")
+    assert s["mocap"]["frames"] == len(got.frames) > 10 and s["mocap"]["lost"] == 0
+    assert "natnet_connected" in [e["kind"] for e in events(run)]
+    # the tap's clock: the rows lie within the run, their steps at Motive's rate
+    assert 0 <= got.times[0] and got.times[-1] <= s["sim_time_s"]
+    assert np.median(np.diff(got.times)) == pytest.approx(1 / 120, abs=1e-6)
+    meta = json.loads((run / "meta.json").read_text())
+    assert isinstance(meta["started_unix"], float)
+    with FarBus() as far:
+        p = tap(far.path, tmp_path / "none", "--natnet", f"127.0.0.1:{free_pair()}")
+        out, err = p.communicate(timeout=60)
+    assert p.returncode == 2 and "no NatNet server answered" in one_error_line(err)
+    s = json.loads((tmp_path / "none" / "summary.json").read_text())
+    assert s["exit_code"] == 2 and s["status"] == "completed"
