@@ -20,13 +20,14 @@ from firmware_bridge.errors import MerbenchError
 COMMANDS: dict[str, str] = {
     "robot": "bench.commands.robot",
     "terrain": "bench.commands.terrain",
-    "bus": "firmware_bridge.commands",
+    "bus": "bench.commands.bus",
     "run": "bench.commands.run",
     "serve": "bench.commands.run",
     "mocap": "bench.commands.mocap",
     "trial": "bench.commands.trial",
     "attach": "firmware_bridge.vtime.attach",
     "study": "bench.commands.study",
+    "tap": "bench.commands.tap",
 }
 
 
