@@ -63,6 +63,8 @@ def _lib() -> ctypes.CDLL:
     lib.mc_host_earliest.restype = i64
     lib.mc_host_advance.argtypes = [vp, i64, i64, ctypes.c_int]
     lib.mc_host_advance.restype = ctypes.c_int
+    lib.mc_host_interrupt.argtypes = [vp, i64]
+    lib.mc_host_interrupt.restype = ctypes.c_int
     lib.mc_host_now.argtypes = [vp]
     lib.mc_host_now.restype = i64
     lib.mc_host_counter.argtypes = [vp, ctypes.c_int]
@@ -145,6 +147,13 @@ class Channel:
         may charge past it), and wake the threads whose wake-up is due (or that wait to
         read the port, with ``port``). Returns how many were woken."""
         return self._lib.mc_host_advance(self._p, int(now), int(next_event), int(port))
+
+    def interrupt(self, now: int) -> int:
+        """The bench's signal has been handled: set virtual time to ``now`` and wake the
+        blocked threads in which a handler ran; their waits fail with EINTR (sleeps,
+        select, poll, epoll, a blocking read without SA_RESTART), as real ones would.
+        Returns how many were woken."""
+        return self._lib.mc_host_interrupt(self._p, int(now))
 
     def scaled_time(self) -> float:
         """Scaled: the firmware's MONOTONIC now, s (K x real time since the channel was

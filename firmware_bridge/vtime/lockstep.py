@@ -160,9 +160,13 @@ class Lockstep:
 
     def signal(self, pid: int, send: Callable[[], None], timeout_s: float = 2.0) -> None:
         """Signal the firmware (child ``pid``; ``send()`` sends it) at this virtual
-        instant: once every thread is blocked, and wait (wall time) until its handler has
-        run or the process has gone, so that it lands at the same instant in every run."""
-        self._quiet()
+        instant: once every thread is blocked, wait (wall time) until its handler has run
+        or the process has gone, then wake the thread that ran it, its wait interrupted
+        (EINTR) at this instant. Where the handler lands, in the wait, is then the same
+        in every run, whatever the wall time it took to arrive."""
+        if self._quiet() != QUIET:
+            send()
+            return
         before = self.ch.signals_handled
         send()
         end = time.monotonic() + timeout_s
@@ -170,6 +174,8 @@ class Lockstep:
             if _gone(pid):
                 break
             time.sleep(50e-6)
+        if self.ch.interrupt(self.now):
+            self.events += 1
 
     def _service(self, now: int) -> bool:
         """Read all the firmware wrote and write the replies due at ``now``; True when

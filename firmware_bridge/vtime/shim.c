@@ -47,7 +47,7 @@
 #include <unistd.h>
 
 #define MC_MAGIC 0x4d455654u /* "MEVT" */
-#define MC_VERSION 2u
+#define MC_VERSION 3u
 #define MC_SLOTS 64
 #define MC_FDS 4096
 #define MC_RING 65536
@@ -65,6 +65,8 @@ struct mc_slot {
     int32_t pid, tid;
     _Atomic int64_t deadline;     /* virtual ns of the thread's wake-up, MC_NEVER: none */
     _Atomic uint32_t wants_port;  /* blocked in a wait that includes reading the port */
+    _Atomic uint32_t signalled;   /* a signal handler ran while the thread was blocked */
+    _Atomic uint32_t eintr;       /* the host woke it for that handler: the wait fails EINTR */
     uint32_t pad;
     _Atomic int64_t blocks;       /* how many times it blocked */
 };
@@ -105,6 +107,8 @@ static pthread_once_t once = PTHREAD_ONCE_INIT;
 static __thread struct mc_slot *my_slot;
 static __thread int64_t my_cpu_mark = -1;
 static __thread int in_shim;
+static __thread volatile int in_block;      /* inside block_until (a handler may interrupt) */
+static __thread volatile int last_restart;  /* the last such handler had SA_RESTART */
 static pthread_key_t slot_key;
 static _Atomic uint8_t fd_kind[MC_FDS];  /* 0 unknown, 1 port, 2 udp, 3 other */
 static _Atomic uint8_t ep_has_port[MC_FDS];  /* the port is in this epoll set */
@@ -234,14 +238,22 @@ static void lower_next_event(int64_t t) {
 }
 
 /* Block until the host wakes this thread: at `deadline` (virtual ns, MC_NEVER: none) or,
- * with `port`, when the bus has written to the port. Returns 1 if woken for the port. */
+ * with `port`, when the bus has written to the port. Returns 1 when the host woke it
+ * because a signal handler ran meanwhile (the bench's signal: the wait is interrupted,
+ * EINTR, at the virtual instant the signal was sent), 0 otherwise. errno is kept: a
+ * futex's EINTR or ETIMEDOUT left behind made Python's select() retry (one more clock
+ * read) whenever the signal happened to land in the futex rather than in the spin. */
 static int block_until(int64_t deadline, int port) {
+    int saved_errno = errno;
     struct mc_slot *s = slot();
     atomic_store(&s->deadline, deadline);
     atomic_store(&s->wants_port, (uint32_t)port);
+    atomic_store(&s->signalled, 0);
+    atomic_store(&s->eintr, 0);
     if (deadline != MC_NEVER) lower_next_event(deadline);
     uint32_t seq = atomic_load(&s->wake);
     atomic_fetch_add(&s->blocks, 1);
+    in_block = 1;
     atomic_store(&s->state, SLOT_BLOCKED);
     atomic_fetch_add(&sh->changed, 1);
     futex(&sh->changed, FUTEX_WAKE, INT32_MAX, NULL);
@@ -260,10 +272,14 @@ static int block_until(int64_t deadline, int port) {
             break;
         }
     }
+    in_block = 0;
     /* the host set RUNNING before waking us */
-    int64_t now = atomic_load(&sh->now);
-    return !(deadline != MC_NEVER && now >= deadline);
+    int intr = (int)atomic_exchange(&s->eintr, 0);
+    errno = saved_errno;
+    return intr;
 }
+
+static int64_t vnow(void);
 
 static int bus_has_input(void) {
     return atomic_load(&sh->fw_tx) != atomic_load(&sh->bus_rx);
@@ -276,7 +292,9 @@ static void charge(int64_t cost) {
         int64_t now = atomic_load(&sh->now);
         int64_t target = now + cost;
         if (bus_has_input() || target >= atomic_load(&sh->next_event)) {
-            block_until(target, 0);
+            /* a clock read or a non-blocking call cannot fail EINTR: a signal's handler
+             * runs, and the call still ends at its target */
+            while (block_until(target, 0) && cur_mode() == MODE_LOCKSTEP && vnow() < target) {}
             return;
         }
         if (atomic_compare_exchange_weak(&sh->now, &now, target)) return;
@@ -345,8 +363,9 @@ static int64_t port_avail(void) {
  * dropped here as it comes, never waited for. */
 static void drain(int fd) {
     if (undrained < DRAIN_BYTES) return;  /* now and then: a pty read costs ~0.1 ms */
+    int saved_errno = errno;
     int ready = 0;
-    if (r_ioctl(fd, FIONREAD, &ready) != 0 || ready <= 0) return;
+    if (r_ioctl(fd, FIONREAD, &ready) != 0 || ready <= 0) { errno = saved_errno; return; }
     int fl = fcntl(fd, F_GETFL);
     if (fl >= 0 && !(fl & O_NONBLOCK)) fcntl(fd, F_SETFL, fl | O_NONBLOCK);
     uint8_t junk[4096];
@@ -356,6 +375,7 @@ static void drain(int fd) {
         undrained = (uint64_t)r > undrained ? 0 : undrained - (uint64_t)r;
     }
     if (fl >= 0 && !(fl & O_NONBLOCK)) fcntl(fd, F_SETFL, fl);
+    errno = saved_errno;
 }
 
 /* Copy up to `n` of the bus's bytes into `buf`; how many. */
@@ -410,8 +430,9 @@ static int vwait(void *ctx, probe_fn probe, struct wait_set *ws, int64_t timeout
             return 0;
         }
         if (deadline != MC_NEVER && vnow() >= deadline) return 0;
-        block_until(deadline, ws->port);
+        int intr = block_until(deadline, ws->port);
         if (cur_mode() != MODE_LOCKSTEP) return probe(ctx, ws);  /* let go: an early timeout */
+        if (intr) { errno = EINTR; return -1; }  /* as the kernel's waits do, SA_RESTART or not */
         if (deadline != MC_NEVER && vnow() >= deadline && !(ws->port && port_avail() > 0))
             return probe(ctx, ws);
     }
@@ -566,9 +587,11 @@ time_t time(time_t *t) {
 
 /* ---- interposed: sleeps ------------------------------------------------------------------ */
 
+/* 0, or EINTR when the bench's signal interrupted the sleep (its handler has run). */
 static int vsleep_until(int64_t deadline) {
     enter();
-    while (cur_mode() == MODE_LOCKSTEP && vnow() < deadline) block_until(deadline, 0);
+    while (cur_mode() == MODE_LOCKSTEP && vnow() < deadline)
+        if (block_until(deadline, 0)) return EINTR;
     return 0;
 }
 
@@ -584,9 +607,9 @@ int clock_nanosleep(clockid_t c, int flags, const struct timespec *req, struct t
     }
     int64_t base = is_wall(c) ? sh->real_base : sh->mono_base;
     int64_t deadline = (flags & TIMER_ABSTIME) ? v - base : vnow() + v;
-    vsleep_until(deadline);
-    if (rem) *rem = ns_ts(0);
-    return 0;
+    int r = vsleep_until(deadline);
+    if (rem && !(flags & TIMER_ABSTIME)) *rem = ns_ts(r ? deadline - vnow() : 0);
+    return r;
 }
 
 int nanosleep(const struct timespec *req, struct timespec *rem) {
@@ -602,8 +625,8 @@ int usleep(useconds_t us) {
 }
 
 unsigned int sleep(unsigned int s) {
-    struct timespec t = ns_ts((int64_t)s * NS);
-    nanosleep(&t, NULL);
+    struct timespec t = ns_ts((int64_t)s * NS), rem = {0, 0};
+    if (nanosleep(&t, &rem) != 0) return (unsigned int)(rem.tv_sec + (rem.tv_nsec > 0));
     return 0;
 }
 
@@ -765,7 +788,10 @@ ssize_t read(int fd, void *buf, size_t n) {
             struct pollfd p = {fd, POLLIN, 0};
             struct poll_ctx c = {&p, 1};
             struct wait_set ws = {1, fd};
-            if (vwait(&c, poll_probe, &ws, t) <= 0) return 0;
+            int got = vwait(&c, poll_probe, &ws, t);
+            if (got < 0 && errno == EINTR && last_restart) return read(fd, buf, n);  /* SA_RESTART */
+            if (got < 0) return -1;
+            if (got == 0) return 0;
         }
     }
     return (ssize_t)take(fd, buf, n);
@@ -831,10 +857,19 @@ ssize_t recvmsg(int fd, struct msghdr *m, int flags) {
 static struct sigaction user_act[65];
 
 static void tramp(int sig, siginfo_t *info, void *uc) {
+    int saved_errno = errno;
     struct sigaction *a = &user_act[sig];
     if (a->sa_flags & SA_SIGINFO) a->sa_sigaction(sig, info, uc);
     else if (a->sa_handler != SIG_IGN && a->sa_handler != SIG_DFL) a->sa_handler(sig);
-    if (sh) atomic_fetch_add(&sh->signals, 1);
+    if (sh) {
+        /* ran inside a virtual wait: the bench wakes this thread (mc_host_interrupt) */
+        if (in_block && my_slot) {
+            last_restart = (a->sa_flags & SA_RESTART) != 0;
+            atomic_store(&my_slot->signalled, 1);
+        }
+        atomic_fetch_add(&sh->signals, 1);
+    }
+    errno = saved_errno;
 }
 
 int sigaction(int sig, const struct sigaction *act, struct sigaction *old) {
@@ -1048,6 +1083,26 @@ int mc_host_advance(void *p, int64_t now, int64_t next_event, int port) {
     for (int i = 0; i < MC_SLOTS; i++) {
         if (!(wake >> i & 1)) continue;
         struct mc_slot *t = &s->slots[i];
+        atomic_store(&t->state, SLOT_RUNNING);
+        atomic_fetch_add(&t->wake, 1);
+        futex(&t->wake, FUTEX_WAKE, 1, NULL);
+        woken++;
+    }
+    return woken;
+}
+
+/* The bench's signal has been handled: set virtual time to `now` (and the next event to
+ * it: a woken thread's first charge blocks), and wake every blocked thread in which a
+ * handler ran, its wait failing EINTR, as a real one would. Returns how many. */
+int mc_host_interrupt(void *p, int64_t now) {
+    struct mc_shared *s = p;
+    if (now > atomic_load(&s->now)) atomic_store(&s->now, now);
+    atomic_store(&s->next_event, atomic_load(&s->now));
+    int woken = 0;
+    for (int i = 0; i < MC_SLOTS; i++) {
+        struct mc_slot *t = &s->slots[i];
+        if (atomic_load(&t->state) != SLOT_BLOCKED || !atomic_exchange(&t->signalled, 0)) continue;
+        atomic_store(&t->eintr, 1);
         atomic_store(&t->state, SLOT_RUNNING);
         atomic_fetch_add(&t->wake, 1);
         futex(&t->wake, FUTEX_WAKE, 1, NULL);

@@ -49,31 +49,12 @@ def runs(tmp_path_factory):
     return root
 
 
-def _until_stop(path, stop_s=1.2):
-    """The capture's lines up to the run's stop instant (its header included)."""
-    lines = path.read_text().splitlines()
-    return [ln for ln in lines if '"t": ' not in ln or json.loads(ln)["t"] < stop_s]
-
-
-@pytest.mark.parametrize("terrain,mavlink", CONDITIONS)
-@pytest.mark.xfail(strict=False, reason=(
-    "known defect (docs/clocks.md): now and then, the firmware's shutdown after the "
-    "bench's SIGTERM starts one poll cost (5 us) later in the bus capture"))
-def test_the_shutdown_after_sigterm_is_identical_too(runs, terrain, mavlink):
-    a = runs / f"{terrain}-{'mav' if mavlink else 'nomav'}-a"
-    b = runs / f"{terrain}-{'mav' if mavlink else 'nomav'}-b"
-    assert (a / "bus_capture.jsonl").read_bytes() == (b / "bus_capture.jsonl").read_bytes()
-
-
 @pytest.mark.parametrize("terrain,mavlink", CONDITIONS)
 def test_two_lockstep_runs_write_identical_logs(runs, terrain, mavlink):
     a = runs / f"{terrain}-{'mav' if mavlink else 'nomav'}-a"
     b = runs / f"{terrain}-{'mav' if mavlink else 'nomav'}-b"
-    for name in COMPARED:
-        if name == "bus_capture.jsonl":
-            assert _until_stop(a / name) == _until_stop(b / name), f"{name} differs"
-        else:
-            assert (a / name).read_bytes() == (b / name).read_bytes(), f"{name} differs"
+    for name in COMPARED:   # the capture whole: the SIGTERM shutdown lands alike too
+        assert (a / name).read_bytes() == (b / name).read_bytes(), f"{name} differs"
     s = json.loads((a / "summary.json").read_text())
     # a real run: the whole firmware life on the bus, the world stepped, no overruns
     assert s["stop_reason"] == "duration" and s["firmware_exit_code"] == 0

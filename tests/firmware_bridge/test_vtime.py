@@ -22,7 +22,8 @@ from firmware_bridge.bus_spec import robot_bus_spec
 from firmware_bridge.devices import build_devices
 from firmware_bridge.engine import BusEngine
 from firmware_bridge.transports import open_transport
-from firmware_bridge.vtime.channel import LOCKSTEP, SCALED, Channel, shim_path
+from firmware_bridge.vtime.channel import (DEFAULT_POLL_COST_NS, LOCKSTEP, MONO_BASE_NS, SCALED,
+                                            Channel, shim_path)
 from firmware_bridge.vtime.elf import NotInterposable, check_interposable
 from firmware_bridge.vtime.lockstep import FirmwareHung, Lockstep
 
@@ -225,6 +226,91 @@ def test_a_firmware_that_spins_without_blocking_is_stopped_by_the_watchdog(tmp_p
     assert time.monotonic() - t0 < 10
     bench.proc.kill()
     bench.finish()
+
+
+C_SIGNALLED = r"""
+#include <errno.h>
+#include <signal.h>
+#include <stdio.h>
+#include <time.h>
+
+static volatile sig_atomic_t got;
+static void on_term(int sig) { got = sig; }
+
+static long long now_ns(void) {
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return t.tv_sec * 1000000000LL + t.tv_nsec;
+}
+
+int main(void) {
+    struct sigaction a = {0};
+    a.sa_handler = on_term;                  /* no SA_RESTART: a sleep fails EINTR */
+    sigemptyset(&a.sa_mask);
+    sigaction(SIGTERM, &a, NULL);
+    int kept = 1;
+    for (int i = 0; i < 50; i++) {           /* a wait that succeeds leaves errno alone */
+        struct timespec ms = {0, 1000000};
+        errno = 0;
+        if (nanosleep(&ms, NULL) != 0 || errno != 0) kept = 0;
+    }
+    struct timespec one = {1, 0}, rem = {0, 0};
+    long long start = now_ns();
+    int r = nanosleep(&one, &rem);
+    int eintr = r == -1 && errno == EINTR;
+    long long woke = now_ns();
+    printf("%d %d %d %lld %lld %lld\n", kept, eintr, (int)got, start, woke,
+           rem.tv_sec * 1000000000LL + rem.tv_nsec);
+    return 0;
+}
+"""
+
+
+def _signal_at(bench, at_ns, until_s):
+    """Run ``bench`` to virtual ``at_ns``, SIGTERM its client there, run on to ``until_s``."""
+    import signal as sig
+
+    t = bench.ls.now
+    while t < at_ns:
+        t = min(at_ns, t + STEP_NS)
+        bench.ls.run_until(t)
+    bench.ls.signal(bench.proc.pid, lambda: bench.proc.send_signal(sig.SIGTERM))
+    return bench.run(until_s)
+
+
+def test_the_benchs_signal_interrupts_a_wait_at_its_virtual_instant(tmp_path):
+    src = tmp_path / "signalled.c"
+    src.write_text(C_SIGNALLED)
+    exe = tmp_path / "signalled"
+    subprocess.run(["cc", "-O1", "-o", str(exe), str(src)], check=True)
+    at = 200_000_000
+    outs = [_signal_at(Bench(tmp_path).start([str(exe)]), at, 2.0) for _ in range(2)]
+    assert outs[0] == outs[1]                           # the same instant, every run
+    kept, eintr, got, start, woke, rem = map(int, outs[0].split())
+    assert kept == 1 and eintr == 1 and got == 15       # the handler ran; EINTR, as the kernel's
+    base = MONO_BASE_NS
+    # woken at the signal's instant (its clock read charged one poll cost), with the
+    # rest of the second left in rem
+    assert woke == base + at + DEFAULT_POLL_COST_NS
+    assert rem == start + 1_000_000_000 - (base + at)
+
+
+def test_a_python_handler_runs_at_the_signals_instant_and_the_sleep_goes_on(tmp_path):
+    # PEP 475: time.sleep, interrupted, runs the handler and sleeps on to its deadline
+    script = tmp_path / "handler.py"
+    script.write_text(textwrap.dedent("""
+        import signal, time
+        at = []
+        signal.signal(signal.SIGTERM, lambda *_: at.append(time.monotonic_ns()))
+        t0 = time.monotonic_ns()
+        time.sleep(1.0)
+        print(t0, at[0], time.monotonic_ns(), flush=True)
+    """))
+    at = 300_000_000
+    out = _signal_at(Bench(tmp_path).start([sys.executable, str(script)]), at, 2.0)
+    t0, handled, end = map(int, out.split())
+    assert handled == MONO_BASE_NS + at + DEFAULT_POLL_COST_NS
+    assert t0 + 1_000_000_000 <= end <= t0 + 1_000_000_000 + 50_000
 
 
 def test_scaled_clock_runs_the_client_k_times_as_fast(tmp_path):
