@@ -26,7 +26,8 @@ CONDITIONS = [("flat", False), ("flat", True), ("rg032", False), ("rg032", True)
 
 def _argv(out, terrain, mavlink, port):
     argv = [sys.executable, "-m", "bench.cli", "run", "--clock", "lockstep", "--terrain",
-            terrain, "--seed", "3", "--duration", "1.2", "--out", str(out), "--quiet"]
+            terrain, "--seed", "3", "--duration", "1.2", "--out", str(out), "--quiet",
+            "--no-plots"]   # nothing compared; eight at once took minutes to draw under load
     if mavlink:
         argv += ["--mavlink", f"udpout:127.0.0.1:{port}"]
     return argv
@@ -44,7 +45,7 @@ def runs(tmp_path_factory):
                                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                           text=True)
     for out, p in procs.items():
-        log, _ = p.communicate(timeout=240)
+        log, _ = p.communicate(timeout=600)
         assert p.returncode == 0, f"{out.name}: exit {p.returncode}\n{log[-2000:]}"
     return root
 
