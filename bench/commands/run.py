@@ -177,7 +177,12 @@ def _print_summary(res) -> None:
                      f"(steal time; worst {mach['worst_stall_ms']:.0f} ms in 0.5 s): nothing ran "
                      f"then, the bus neither; events.jsonl 'machine_stall'")
     lines.append(f"outcome         {s['outcome']} (exit {s['exit_code']}): {s['outcome_why']}")
-    if s.get("fell_behind_realtime"):
+    if s.get("kept_pace") is False:
+        lines.append(f"WARNING: the world kept {s['achieved_scale']:g} x wall of the asked "
+                     f"scaled:{s['scale']:g}; it gave time up, and the firmware's clock ended "
+                     f"{s['firmware_ahead_s']:.2f} s ahead of sim time; see events.jsonl "
+                     "(scaled_behind)")
+    elif s.get("fell_behind_realtime"):
         lines.append("WARNING: the bench fell behind real time; see events.jsonl (overrun)")
     print("\n".join(lines))
 

@@ -121,6 +121,11 @@ class Clock(ABC):
         """The few figures of the live summary (cheap: called every 0.5 s)."""
         return {}
 
+    def take_events(self) -> list[dict[str, Any]]:
+        """Events the clock has to report since the last call, each ``{"kind": ...,
+        **fields}`` (the loop writes them to the event log at its poll cadence)."""
+        return []
+
     def firmware_started(self, pid: int) -> None:
         """The run started its firmware as child process ``pid``."""
 

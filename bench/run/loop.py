@@ -62,6 +62,8 @@ class RunLoop:
             for r in recorders:
                 r.record(t, wall)
             if tick.poll:
+                for ev in clock.take_events():
+                    self.emit(ev.pop("kind"), **ev)
                 self.on_poll()
                 if until():
                     return

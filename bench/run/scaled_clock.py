@@ -7,6 +7,14 @@ overrun being a step started more than ``overrun_s`` of wall late), and the bus,
 in the world's process while the clock waits, times its replies on the firmware's time,
 so the wire looks the same to the firmware at any K. 0 < K <= 10; K < 1 gives a loaded
 machine room to keep up.
+
+A world that cannot keep K x wall falls behind the firmware, whose clock runs at K x
+wall whatever the world does: past ``max_lag_s`` of wall the pacer gives the lost time
+up (a resync), so the world's sim time and the firmware's clock part for good. The run
+says so: a ``scaled_behind`` event at the first resync (and every ``BEHIND_EVERY_S`` of
+wall while it lasts) with the scale achieved so far and how far the firmware's clock is
+ahead of sim time, and the summary's ``achieved_scale``, ``firmware_ahead_s`` and
+``kept_pace`` (false once any time was given up).
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ from ..pacer import Pacer
 from .clock import MAX_LAG_S, OVERRUN_S, POLL_S, Clock, Tick, paced_summary
 
 MAX_SCALE = 10.0
+BEHIND_EVERY_S = 5.0         # wall s between two scaled_behind events while behind
 
 
 def check_scale(k: float) -> float:
@@ -47,6 +56,9 @@ class ScaledClock(Clock):
         self.pacer: Pacer | None = None
         self._late: list[float] = []
         self._attach_files: list[Path] = []
+        self._events: list[dict[str, Any]] = []
+        self._next_behind = float("-inf")
+        self._wall0 = self._last_wall = None
 
     def bind(self, world: Any, bus: Any) -> None:
         super().bind(world, bus)
@@ -69,6 +81,15 @@ class ScaledClock(Clock):
     def start(self, wall0: float) -> None:
         self.pacer.start(wall0)
         self._next_poll = wall0
+        self._wall0 = self._last_wall = wall0
+
+    def _pace(self, now: float) -> dict[str, float]:
+        """The scale the world has kept so far, and how far (s) the firmware's clock,
+        at K x wall, is ahead of sim time."""
+        wall = now - self._wall0
+        sim = self.pacer.steps * self.world.dt
+        return {"achieved_scale": round(sim / wall, 3) if wall > 0 else self.k,
+                "firmware_ahead_s": round(max(0.0, self.k * wall - sim), 3)}
 
     def next_step(self) -> Tick:
         pacer, bus, ch = self.pacer, self.bus, self.channel
@@ -86,6 +107,12 @@ class ScaledClock(Clock):
         resyncs, overruns = pacer.resyncs, pacer.overruns
         late = pacer.mark_step(now)
         self._late.append(late)
+        self._last_wall = now
+        if pacer.resyncs != resyncs and now >= self._next_behind:
+            self._next_behind = now + BEHIND_EVERY_S
+            self._events.append({"kind": "scaled_behind", "scale": self.k,
+                                 "sim_time_s": round(pacer.steps * self.world.dt, 3),
+                                 **self._pace(now)})
         poll = now >= self._next_poll
         if poll:
             self._next_poll = now + POLL_S / self.k
@@ -96,7 +123,13 @@ class ScaledClock(Clock):
         p = self.pacer
         if p is None:
             return {"scale": self.k}
-        return {"scale": self.k, **paced_summary(p, self.overrun_s, self._late)}
+        return {"scale": self.k, **self._pace(self._last_wall),
+                "kept_pace": p.resyncs == 0,
+                **paced_summary(p, self.overrun_s, self._late)}
+
+    def take_events(self) -> list[dict[str, Any]]:
+        ev, self._events = self._events, []
+        return ev
 
     def live(self) -> dict[str, Any]:
         p = self.pacer

@@ -80,6 +80,47 @@ def test_further_behind_than_max_lag_the_clock_resyncs():
     assert tick.resync and clock.summary()["resyncs"] == 1
 
 
+class _IdleBus:
+    """A bus with nothing to serve: a descriptor that never becomes readable."""
+
+    def __init__(self):
+        import os
+        self._r, self._w = os.pipe()
+
+    def fileno(self):
+        return self._r
+
+    def service(self, now):
+        pass
+
+    def next_wakeup(self):
+        return None
+
+
+def test_a_scaled_clock_that_cannot_keep_pace_says_so():
+    from bench.run.scaled_clock import ScaledClock
+
+    clock = ScaledClock(2.0, max_lag_s=0.02)
+    clock.bind(SimpleNamespace(dt=0.005), bus=_IdleBus())
+    try:
+        clock.start(time.monotonic())
+        clock.next_step()
+        time.sleep(0.1)                                  # a step that took 40 periods
+        tick = clock.next_step()
+        assert tick.resync
+        (ev,) = clock.take_events()
+        assert clock.take_events() == []                 # each reported once
+        assert ev["kind"] == "scaled_behind" and ev["scale"] == 2.0
+        # two steps of 5 ms of sim in over 0.1 s of wall: far under 2 x, and the
+        # firmware's clock, at 2 x wall, ahead by about 2 x 0.1 s - 10 ms
+        assert ev["achieved_scale"] < 0.2 and ev["firmware_ahead_s"] >= 0.18
+        s = clock.summary()
+        assert s["kept_pace"] is False and s["resyncs"] == 1
+        assert s["achieved_scale"] < 0.2 and s["firmware_ahead_s"] >= 0.18
+    finally:
+        clock.close()
+
+
 def test_the_clock_interface_defaults_add_nothing_to_the_firmware_or_the_bus():
     c = WallClock()
     assert c.firmware_env() == {} and c.bus_process_args() == [] and c.bus_time() is time.monotonic
