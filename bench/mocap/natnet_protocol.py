@@ -62,6 +62,19 @@ MARKER_HAS_MODEL = 0x08
 RIGID_BODY_TRACKED = 0x01
 
 
+# a labelled marker on the wire: ID, position, size, params, residual (packed, 30 bytes)
+LABELED_DTYPE = np.dtype([("id", "<i4"), ("pos", "<f4", 3), ("size", "<f4"),
+                          ("params", "<i2"), ("residual", "<f4")])
+
+
+def labeled_markers(ids, positions, sizes, params, residuals) -> np.ndarray:
+    """Labelled markers as one packed array (``LABELED_DTYPE``), ready for the wire."""
+    out = np.zeros(len(ids), LABELED_DTYPE)
+    out["id"], out["pos"], out["size"] = ids, positions, sizes
+    out["params"], out["residual"] = params, residuals
+    return out
+
+
 def _string(s: str) -> bytes:
     return s.encode("utf-8") + b"\0"
 
@@ -153,7 +166,8 @@ class FrameOfData:
         timestamp: s since the stream's start.
         marker_sets: name -> (n, 3) positions, Motive frame, m (zeros where missing).
         rigid_bodies: (id, position (3,), quaternion xyzw (4,), mean error m, tracked).
-        labeled: (id, position (3,), size m, params, residual m) of the markers seen.
+        labeled: the markers seen (``labeled_markers``: id, position, size m, params,
+            residual m).
         stamp_ticks: the high-resolution stamp (all three), in server clock ticks.
     """
 
@@ -161,7 +175,7 @@ class FrameOfData:
     timestamp: float
     marker_sets: dict[str, np.ndarray] = field(default_factory=dict)
     rigid_bodies: list[tuple] = field(default_factory=list)
-    labeled: list[tuple] = field(default_factory=list)
+    labeled: np.ndarray = field(default_factory=lambda: np.zeros(0, LABELED_DTYPE))
     stamp_ticks: int = 0
 
     def packet(self) -> bytes:
@@ -172,9 +186,7 @@ class FrameOfData:
                                       *np.asarray(q, float).tolist(), err,
                                       RIGID_BODY_TRACKED if ok else 0)
                           for rid, pos, q, err, ok in self.rigid_bodies)
-        labeled = b"".join(struct.pack("<i3ffhf", mid, *np.asarray(pos, float).tolist(), size,
-                                       params, res)
-                           for mid, pos, size, params, res in self.labeled)
+        labeled = np.asarray(self.labeled, LABELED_DTYPE).tobytes()
         stamp = int(self.stamp_ticks)
         suffix = struct.pack("<IIdQQQIIhi", 0, 0, self.timestamp, stamp, stamp, stamp, 0, 0,
                              0, 0)

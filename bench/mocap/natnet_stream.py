@@ -36,7 +36,7 @@ from firmware_bridge.errors import MerbenchError
 from . import natnet_protocol as nn
 from .fast_path import MocapFrame
 from .frames import convert_points, convert_quat, motive_axes
-from .markers import MarkerSet, quat_rotate
+from .markers import MarkerSet, quat_to_matrix
 from .udp import bound_udp_socket, drain, parse_host_port
 
 DEFAULT_COMMAND_PORT = 1510
@@ -234,7 +234,8 @@ class NatNetMocapStream:
             residuals: (m,) marker residuals, m.
         """
         world = frame.positions
-        motive = np.nan_to_num(convert_points(self.axes, world), nan=0.0)
+        motive = convert_points(self.axes, world)
+        motive[np.isnan(motive)] = 0.0
         out = nn.FrameOfData(number, t, stamp_ticks=round(t * CLOCK_HZ))
         if self.body:
             out.marker_sets[self.markers.rigid_body_name] = motive[self.body]
@@ -247,17 +248,16 @@ class NatNetMocapStream:
                                          0.0, False))
             else:
                 pos, q = rb
-                model = pos + quat_rotate(np.tile(q, (len(self.body), 1)),
-                                          self.markers.rigid_body_model)
+                model = pos + self.markers.rigid_body_model @ quat_to_matrix(q).T
                 err = np.linalg.norm(world[self.body] - model, axis=1)
+                err = err[~np.isnan(err)]     # the markers it was fitted to (three or more)
                 out.rigid_bodies.append((RIGID_BODY_ID, convert_points(self.axes, pos),
-                                         convert_quat(self.axes, q),
-                                         float(np.nanmean(err)), True))
+                                         convert_quat(self.axes, q), float(err.mean()), True))
         seen = ~np.isnan(world).any(axis=1)
-        for i in np.nonzero(seen)[0]:
-            out.labeled.append((int(self.ids[i]), motive[i], float(self.markers.diameters[i]),
-                                nn.MARKER_PC_SOLVED | nn.MARKER_HAS_MODEL,
-                                float(residuals[i])))
+        out.labeled = nn.labeled_markers(self.ids[seen], motive[seen],
+                                         self.markers.diameters[seen],
+                                         nn.MARKER_PC_SOLVED | nn.MARKER_HAS_MODEL,
+                                         residuals[seen])
         return out.packet()
 
     def update(self, number: int, t: float, frame: MocapFrame, residuals: np.ndarray) -> None:
