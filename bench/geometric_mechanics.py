@@ -47,7 +47,7 @@ body motion.
     gm.height_grid(1.6, 64)   # cell centres (rad), forward height function (m/rad^2)
     gm.stride(a_b)            # m per cycle, first order
     gm.a_b_star()             # rad, or None when the stride still grows at the yaw limit
-    gm.a_sc()                 # rad, adjacent-foot self-collision limit (the 1 cm rule)
+    gm.a_sc()                 # rad, self-collision limit (solid parts, 1 cm foot rule)
 """
 
 from __future__ import annotations
@@ -81,7 +81,8 @@ class Prediction:
     """What the model predicts for a robot and gait family (the ``inspect`` figures).
 
     Attributes:
-        a_sc: largest A_b without adjacent feet closer than 1 cm (rad).
+        a_sc: largest A_b without self-collision (rad): no solid parts of
+            neighbouring modules touching, no adjacent feet closer than 1 cm.
         a_b_star: A_b of the longest first-order stride (rad); None when the stride still
             grows at the yaw joint limit.
         a_b_best: the paper's choice, min(A_SC, A_b*) (rad).
@@ -357,7 +358,8 @@ class GeometricMechanics:
         return star, np.concatenate([a, af])[order], np.concatenate([s, sf])[order]
 
     def a_sc(self) -> float:
-        """A_SC (rad) for this gait family: the paper's 1 cm adjacent-foot rule."""
+        """A_SC (rad) for this gait family: the paper's 1 cm adjacent-foot rule, and the
+        solid parts of neighbouring modules (legs, servo cases, bodies) not touching."""
         return self_collision.a_sc(self.geometry, self.a_leg, self.phase_lb,
                                    self.spatial_period)
 

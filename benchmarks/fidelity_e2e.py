@@ -8,6 +8,7 @@ starts ``ease_s`` = 1 s later; read from ``servos.csv``) to the stop, over the p
 elapsed, from ``truth.csv``.
 
     .venv/bin/python benchmarks/fidelity_e2e.py --seeds 3 --out runs/fidelity_e2e
+    .venv/bin/python benchmarks/fidelity_e2e.py p6_flat_open --clock lockstep
 
 Real time: a row of 3 seeds takes about a minute of wall time.
 """
@@ -33,6 +34,9 @@ ROWS = {  # name: merbench run arguments
     "p6_rg032_ap0": "--terrain rg032 --mode open",
     "p6_rg032_ap2pi9": "--terrain rg032 --mode open --ap",
     "p6_rg017_siso": "--terrain rg017 --mode siso",
+    # flat-ground geometry: a wider body wave, inside and beyond A_SC (1.096 rad)
+    "p6_flat_ab_pi3": "--terrain flat --mode open --ab pi/3",
+    "p6_flat_ab_5pi12": "--terrain flat --mode open --ab 5*pi/12",
 }
 EASE_S = 1.0
 PERIOD_S = 2.0
@@ -68,6 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--out", default="runs/fidelity_e2e")
     ap.add_argument("--merbench", default=str(Path(sys.executable).with_name("merbench")))
+    ap.add_argument("--clock", default=None, help="merbench run --clock (e.g. lockstep)")
     args = ap.parse_args(argv)
     from bench.robot import load_robot
 
@@ -79,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
         fw = "--cycles 3"
         if extra.endswith("--ap"):
             extra, fw = extra[: -len(" --ap")], "--cycles 3 --ap 2*pi/9"
+        if " --ab " in extra:   # a firmware option, not the bench's
+            extra, ab = extra.split(" --ab ")
+            fw = f"--cycles 3 --ab {ab}"
         words = shlex.split(extra)
         robot = load_robot(words[words.index("--robot") + 1] if "--robot" in words else "mer_n6_point")
         vals = []
@@ -86,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
             d = out / f"{row}-seed{seed}"
             cmd = [args.merbench, "run", *words, "--seed", str(seed), "--distance", "0.6",
                    "--no-mocap", "--quiet", "--out", str(d), "--firmware-args", fw]
+            if args.clock:
+                cmd += ["--clock", args.clock]
             proc = subprocess.run(cmd, capture_output=True, text=True)
             if not (d / "summary.json").exists():
                 print(f"{row:18} {seed:4d} run failed (exit {proc.returncode}): "

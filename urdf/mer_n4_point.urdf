@@ -41,6 +41,14 @@
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_1">
     <inertial>
@@ -56,6 +64,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="module_2">
@@ -73,6 +89,14 @@
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_3">
     <inertial>
@@ -88,6 +112,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="yaw_link_0">
@@ -194,11 +226,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_0_L">
+  <link name="leg_0_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -210,6 +242,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_0_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -246,11 +293,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_0_R">
+  <link name="leg_0_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -262,6 +309,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_0_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -298,11 +360,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_1_L">
+  <link name="leg_1_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -314,6 +376,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_1_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -350,11 +427,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_1_R">
+  <link name="leg_1_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -366,6 +443,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_1_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -402,11 +494,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_2_L">
+  <link name="leg_2_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -418,6 +510,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_2_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -454,11 +561,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_2_R">
+  <link name="leg_2_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -470,6 +577,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_2_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -506,11 +628,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_3_L">
+  <link name="leg_3_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -522,6 +644,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_3_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -558,11 +695,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_3_R">
+  <link name="leg_3_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -574,6 +711,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_3_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -640,6 +792,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_0_L" type="fixed">
+    <parent link="foot_0_L"/>
+    <child link="leg_0_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_0_R" type="revolute">
     <parent link="module_0"/>
     <child link="hip_0_R"/>
@@ -653,6 +810,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_0_R" type="fixed">
+    <parent link="foot_0_R"/>
+    <child link="leg_0_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_1_L" type="revolute">
     <parent link="module_1"/>
@@ -668,6 +830,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_1_L" type="fixed">
+    <parent link="foot_1_L"/>
+    <child link="leg_1_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_1_R" type="revolute">
     <parent link="module_1"/>
     <child link="hip_1_R"/>
@@ -681,6 +848,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_1_R" type="fixed">
+    <parent link="foot_1_R"/>
+    <child link="leg_1_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_2_L" type="revolute">
     <parent link="module_2"/>
@@ -696,6 +868,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_2_L" type="fixed">
+    <parent link="foot_2_L"/>
+    <child link="leg_2_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_2_R" type="revolute">
     <parent link="module_2"/>
     <child link="hip_2_R"/>
@@ -709,6 +886,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_2_R" type="fixed">
+    <parent link="foot_2_R"/>
+    <child link="leg_2_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_3_L" type="revolute">
     <parent link="module_3"/>
@@ -724,6 +906,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_3_L" type="fixed">
+    <parent link="foot_3_L"/>
+    <child link="leg_3_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_3_R" type="revolute">
     <parent link="module_3"/>
     <child link="hip_3_R"/>
@@ -737,5 +924,10 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_3_R" type="fixed">
+    <parent link="foot_3_R"/>
+    <child link="leg_3_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
 </robot>

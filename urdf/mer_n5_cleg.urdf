@@ -41,6 +41,14 @@
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_1">
     <inertial>
@@ -56,6 +64,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="module_2">
@@ -73,6 +89,14 @@
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_3">
     <inertial>
@@ -89,6 +113,14 @@
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_4">
     <inertial>
@@ -104,6 +136,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="yaw_link_0">
@@ -236,11 +276,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_0_L">
+  <link name="leg_0_L">
     <inertial>
-      <origin xyz="0 0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -252,6 +292,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_0_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.0286711 -0.0411529" rpy="-0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -351,11 +406,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_0_R">
+  <link name="leg_0_R">
     <inertial>
-      <origin xyz="0 -0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="-3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 -0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="-4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -367,6 +422,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_0_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.0286711 -0.0411529" rpy="0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -466,11 +536,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_1_L">
+  <link name="leg_1_L">
     <inertial>
-      <origin xyz="0 0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -482,6 +552,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_1_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.0286711 -0.0411529" rpy="-0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -581,11 +666,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_1_R">
+  <link name="leg_1_R">
     <inertial>
-      <origin xyz="0 -0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="-3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 -0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="-4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -597,6 +682,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_1_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.0286711 -0.0411529" rpy="0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -696,11 +796,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_2_L">
+  <link name="leg_2_L">
     <inertial>
-      <origin xyz="0 0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -712,6 +812,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_2_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.0286711 -0.0411529" rpy="-0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -811,11 +926,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_2_R">
+  <link name="leg_2_R">
     <inertial>
-      <origin xyz="0 -0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="-3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 -0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="-4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -827,6 +942,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_2_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.0286711 -0.0411529" rpy="0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -926,11 +1056,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_3_L">
+  <link name="leg_3_L">
     <inertial>
-      <origin xyz="0 0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -942,6 +1072,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_3_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.0286711 -0.0411529" rpy="-0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -1041,11 +1186,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_3_R">
+  <link name="leg_3_R">
     <inertial>
-      <origin xyz="0 -0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="-3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 -0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="-4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -1057,6 +1202,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_3_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.0286711 -0.0411529" rpy="0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -1156,11 +1316,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_4_L">
+  <link name="leg_4_L">
     <inertial>
-      <origin xyz="0 0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -1172,6 +1332,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_4_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.0286711 -0.0411529" rpy="-0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -1271,11 +1446,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_4_R">
+  <link name="leg_4_R">
     <inertial>
-      <origin xyz="0 -0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="-3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 -0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="-4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -1287,6 +1462,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_4_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.0286711 -0.0411529" rpy="0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -1430,6 +1620,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_0_L" type="fixed">
+    <parent link="foot_0_L"/>
+    <child link="leg_0_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_0_R" type="revolute">
     <parent link="module_0"/>
     <child link="hip_0_R"/>
@@ -1443,6 +1638,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_0_R" type="fixed">
+    <parent link="foot_0_R"/>
+    <child link="leg_0_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_1_L" type="revolute">
     <parent link="module_1"/>
@@ -1458,6 +1658,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_1_L" type="fixed">
+    <parent link="foot_1_L"/>
+    <child link="leg_1_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_1_R" type="revolute">
     <parent link="module_1"/>
     <child link="hip_1_R"/>
@@ -1471,6 +1676,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_1_R" type="fixed">
+    <parent link="foot_1_R"/>
+    <child link="leg_1_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_2_L" type="revolute">
     <parent link="module_2"/>
@@ -1486,6 +1696,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_2_L" type="fixed">
+    <parent link="foot_2_L"/>
+    <child link="leg_2_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_2_R" type="revolute">
     <parent link="module_2"/>
     <child link="hip_2_R"/>
@@ -1499,6 +1714,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_2_R" type="fixed">
+    <parent link="foot_2_R"/>
+    <child link="leg_2_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_3_L" type="revolute">
     <parent link="module_3"/>
@@ -1514,6 +1734,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_3_L" type="fixed">
+    <parent link="foot_3_L"/>
+    <child link="leg_3_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_3_R" type="revolute">
     <parent link="module_3"/>
     <child link="hip_3_R"/>
@@ -1527,6 +1752,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_3_R" type="fixed">
+    <parent link="foot_3_R"/>
+    <child link="leg_3_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_4_L" type="revolute">
     <parent link="module_4"/>
@@ -1542,6 +1772,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_4_L" type="fixed">
+    <parent link="foot_4_L"/>
+    <child link="leg_4_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_4_R" type="revolute">
     <parent link="module_4"/>
     <child link="hip_4_R"/>
@@ -1555,5 +1790,10 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_4_R" type="fixed">
+    <parent link="foot_4_R"/>
+    <child link="leg_4_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
 </robot>

@@ -41,6 +41,14 @@
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_1">
     <inertial>
@@ -56,6 +64,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="module_2">
@@ -73,6 +89,14 @@
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_3">
     <inertial>
@@ -89,6 +113,14 @@
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_4">
     <inertial>
@@ -104,6 +136,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="yaw_link_0">
@@ -236,11 +276,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_0_L">
+  <link name="leg_0_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -252,6 +292,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_0_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -288,11 +343,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_0_R">
+  <link name="leg_0_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -304,6 +359,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_0_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -340,11 +410,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_1_L">
+  <link name="leg_1_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -356,6 +426,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_1_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -392,11 +477,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_1_R">
+  <link name="leg_1_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -408,6 +493,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_1_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -444,11 +544,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_2_L">
+  <link name="leg_2_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -460,6 +560,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_2_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -496,11 +611,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_2_R">
+  <link name="leg_2_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -512,6 +627,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_2_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -548,11 +678,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_3_L">
+  <link name="leg_3_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -564,6 +694,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_3_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -600,11 +745,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_3_R">
+  <link name="leg_3_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -616,6 +761,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_3_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -652,11 +812,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_4_L">
+  <link name="leg_4_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -668,6 +828,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_4_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -704,11 +879,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_4_R">
+  <link name="leg_4_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -720,6 +895,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_4_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -800,6 +990,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_0_L" type="fixed">
+    <parent link="foot_0_L"/>
+    <child link="leg_0_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_0_R" type="revolute">
     <parent link="module_0"/>
     <child link="hip_0_R"/>
@@ -813,6 +1008,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_0_R" type="fixed">
+    <parent link="foot_0_R"/>
+    <child link="leg_0_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_1_L" type="revolute">
     <parent link="module_1"/>
@@ -828,6 +1028,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_1_L" type="fixed">
+    <parent link="foot_1_L"/>
+    <child link="leg_1_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_1_R" type="revolute">
     <parent link="module_1"/>
     <child link="hip_1_R"/>
@@ -841,6 +1046,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_1_R" type="fixed">
+    <parent link="foot_1_R"/>
+    <child link="leg_1_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_2_L" type="revolute">
     <parent link="module_2"/>
@@ -856,6 +1066,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_2_L" type="fixed">
+    <parent link="foot_2_L"/>
+    <child link="leg_2_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_2_R" type="revolute">
     <parent link="module_2"/>
     <child link="hip_2_R"/>
@@ -869,6 +1084,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_2_R" type="fixed">
+    <parent link="foot_2_R"/>
+    <child link="leg_2_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_3_L" type="revolute">
     <parent link="module_3"/>
@@ -884,6 +1104,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_3_L" type="fixed">
+    <parent link="foot_3_L"/>
+    <child link="leg_3_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_3_R" type="revolute">
     <parent link="module_3"/>
     <child link="hip_3_R"/>
@@ -897,6 +1122,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_3_R" type="fixed">
+    <parent link="foot_3_R"/>
+    <child link="leg_3_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_4_L" type="revolute">
     <parent link="module_4"/>
@@ -912,6 +1142,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_4_L" type="fixed">
+    <parent link="foot_4_L"/>
+    <child link="leg_4_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_4_R" type="revolute">
     <parent link="module_4"/>
     <child link="hip_4_R"/>
@@ -925,5 +1160,10 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_4_R" type="fixed">
+    <parent link="foot_4_R"/>
+    <child link="leg_4_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
 </robot>

@@ -41,6 +41,14 @@
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_1">
     <inertial>
@@ -56,6 +64,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="module_2">
@@ -73,6 +89,14 @@
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_3">
     <inertial>
@@ -88,6 +112,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="module_4">
@@ -105,6 +137,14 @@
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_5">
     <inertial>
@@ -120,6 +160,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="yaw_link_0">
@@ -278,11 +326,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_0_L">
+  <link name="leg_0_L">
     <inertial>
-      <origin xyz="0 0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -294,6 +342,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_0_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.0286711 -0.0411529" rpy="-0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -393,11 +456,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_0_R">
+  <link name="leg_0_R">
     <inertial>
-      <origin xyz="0 -0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="-3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 -0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="-4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -409,6 +472,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_0_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.0286711 -0.0411529" rpy="0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -508,11 +586,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_1_L">
+  <link name="leg_1_L">
     <inertial>
-      <origin xyz="0 0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -524,6 +602,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_1_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.0286711 -0.0411529" rpy="-0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -623,11 +716,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_1_R">
+  <link name="leg_1_R">
     <inertial>
-      <origin xyz="0 -0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="-3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 -0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="-4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -639,6 +732,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_1_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.0286711 -0.0411529" rpy="0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -738,11 +846,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_2_L">
+  <link name="leg_2_L">
     <inertial>
-      <origin xyz="0 0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -754,6 +862,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_2_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.0286711 -0.0411529" rpy="-0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -853,11 +976,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_2_R">
+  <link name="leg_2_R">
     <inertial>
-      <origin xyz="0 -0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="-3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 -0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="-4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -869,6 +992,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_2_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.0286711 -0.0411529" rpy="0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -968,11 +1106,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_3_L">
+  <link name="leg_3_L">
     <inertial>
-      <origin xyz="0 0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -984,6 +1122,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_3_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.0286711 -0.0411529" rpy="-0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -1083,11 +1236,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_3_R">
+  <link name="leg_3_R">
     <inertial>
-      <origin xyz="0 -0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="-3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 -0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="-4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -1099,6 +1252,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_3_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.0286711 -0.0411529" rpy="0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -1198,11 +1366,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_4_L">
+  <link name="leg_4_L">
     <inertial>
-      <origin xyz="0 0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -1214,6 +1382,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_4_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.0286711 -0.0411529" rpy="-0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -1313,11 +1496,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_4_R">
+  <link name="leg_4_R">
     <inertial>
-      <origin xyz="0 -0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="-3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 -0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="-4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -1329,6 +1512,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_4_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.0286711 -0.0411529" rpy="0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -1428,11 +1626,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_5_L">
+  <link name="leg_5_L">
     <inertial>
-      <origin xyz="0 0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -1444,6 +1642,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_5_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.0286711 -0.0411529" rpy="-0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -1543,11 +1756,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_5_R">
+  <link name="leg_5_R">
     <inertial>
-      <origin xyz="0 -0.0429967 -0.0310154" rpy="0 0 0"/>
-      <mass value="0.0122133"/>
-      <inertia ixx="1.07617e-05" ixy="0" ixz="0" iyy="6.02465e-06" iyz="-3.20288e-06" izz="5.25749e-06"/>
+      <origin xyz="0 -0.0276078 -0.00748351" rpy="0 0 0"/>
+      <mass value="0.00509188"/>
+      <inertia ixx="1.56615e-06" ixy="0" ixz="0" iyy="7.9282e-07" iyz="-4.05176e-08" izz="8.19002e-07"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -1559,6 +1772,21 @@
       <geometry><box size="0.006 0.006 0.0411529"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.0223355 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.0126711 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.0286711 -0.0205764" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.0411529"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_5_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.047841" rpy="0 0 0"/>
+      <mass value="0.00712142"/>
+      <inertia ixx="2.29179e-06" ixy="0" ixz="0" iyy="3.96124e-07" iyz="0" izz="2.37043e-06"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.0286711 -0.0411529" rpy="0.875 0 0"/>
       <geometry><box size="0.02 0.00890178 0.004"/></geometry>
@@ -1716,6 +1944,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_0_L" type="fixed">
+    <parent link="foot_0_L"/>
+    <child link="leg_0_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_0_R" type="revolute">
     <parent link="module_0"/>
     <child link="hip_0_R"/>
@@ -1729,6 +1962,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_0_R" type="fixed">
+    <parent link="foot_0_R"/>
+    <child link="leg_0_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_1_L" type="revolute">
     <parent link="module_1"/>
@@ -1744,6 +1982,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_1_L" type="fixed">
+    <parent link="foot_1_L"/>
+    <child link="leg_1_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_1_R" type="revolute">
     <parent link="module_1"/>
     <child link="hip_1_R"/>
@@ -1757,6 +2000,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_1_R" type="fixed">
+    <parent link="foot_1_R"/>
+    <child link="leg_1_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_2_L" type="revolute">
     <parent link="module_2"/>
@@ -1772,6 +2020,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_2_L" type="fixed">
+    <parent link="foot_2_L"/>
+    <child link="leg_2_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_2_R" type="revolute">
     <parent link="module_2"/>
     <child link="hip_2_R"/>
@@ -1785,6 +2038,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_2_R" type="fixed">
+    <parent link="foot_2_R"/>
+    <child link="leg_2_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_3_L" type="revolute">
     <parent link="module_3"/>
@@ -1800,6 +2058,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_3_L" type="fixed">
+    <parent link="foot_3_L"/>
+    <child link="leg_3_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_3_R" type="revolute">
     <parent link="module_3"/>
     <child link="hip_3_R"/>
@@ -1813,6 +2076,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_3_R" type="fixed">
+    <parent link="foot_3_R"/>
+    <child link="leg_3_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_4_L" type="revolute">
     <parent link="module_4"/>
@@ -1828,6 +2096,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_4_L" type="fixed">
+    <parent link="foot_4_L"/>
+    <child link="leg_4_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_4_R" type="revolute">
     <parent link="module_4"/>
     <child link="hip_4_R"/>
@@ -1841,6 +2114,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_4_R" type="fixed">
+    <parent link="foot_4_R"/>
+    <child link="leg_4_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_5_L" type="revolute">
     <parent link="module_5"/>
@@ -1856,6 +2134,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_5_L" type="fixed">
+    <parent link="foot_5_L"/>
+    <child link="leg_5_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_5_R" type="revolute">
     <parent link="module_5"/>
     <child link="hip_5_R"/>
@@ -1869,5 +2152,10 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_5_R" type="fixed">
+    <parent link="foot_5_R"/>
+    <child link="leg_5_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
 </robot>

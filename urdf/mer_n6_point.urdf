@@ -41,6 +41,14 @@
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_1">
     <inertial>
@@ -56,6 +64,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="module_2">
@@ -73,6 +89,14 @@
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_3">
     <inertial>
@@ -88,6 +112,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="module_4">
@@ -105,6 +137,14 @@
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_5">
     <inertial>
@@ -120,6 +160,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="yaw_link_0">
@@ -278,11 +326,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_0_L">
+  <link name="leg_0_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -294,6 +342,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_0_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -330,11 +393,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_0_R">
+  <link name="leg_0_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -346,6 +409,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_0_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -382,11 +460,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_1_L">
+  <link name="leg_1_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -398,6 +476,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_1_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -434,11 +527,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_1_R">
+  <link name="leg_1_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -450,6 +543,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_1_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -486,11 +594,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_2_L">
+  <link name="leg_2_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -502,6 +610,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_2_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -538,11 +661,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_2_R">
+  <link name="leg_2_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -554,6 +677,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_2_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -590,11 +728,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_3_L">
+  <link name="leg_3_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -606,6 +744,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_3_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -642,11 +795,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_3_R">
+  <link name="leg_3_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -658,6 +811,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_3_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -694,11 +862,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_4_L">
+  <link name="leg_4_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -710,6 +878,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_4_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -746,11 +929,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_4_R">
+  <link name="leg_4_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -762,6 +945,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_4_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -798,11 +996,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_5_L">
+  <link name="leg_5_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -814,6 +1012,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_5_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -850,11 +1063,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_5_R">
+  <link name="leg_5_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -866,6 +1079,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_5_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -960,6 +1188,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_0_L" type="fixed">
+    <parent link="foot_0_L"/>
+    <child link="leg_0_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_0_R" type="revolute">
     <parent link="module_0"/>
     <child link="hip_0_R"/>
@@ -973,6 +1206,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_0_R" type="fixed">
+    <parent link="foot_0_R"/>
+    <child link="leg_0_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_1_L" type="revolute">
     <parent link="module_1"/>
@@ -988,6 +1226,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_1_L" type="fixed">
+    <parent link="foot_1_L"/>
+    <child link="leg_1_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_1_R" type="revolute">
     <parent link="module_1"/>
     <child link="hip_1_R"/>
@@ -1001,6 +1244,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_1_R" type="fixed">
+    <parent link="foot_1_R"/>
+    <child link="leg_1_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_2_L" type="revolute">
     <parent link="module_2"/>
@@ -1016,6 +1264,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_2_L" type="fixed">
+    <parent link="foot_2_L"/>
+    <child link="leg_2_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_2_R" type="revolute">
     <parent link="module_2"/>
     <child link="hip_2_R"/>
@@ -1029,6 +1282,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_2_R" type="fixed">
+    <parent link="foot_2_R"/>
+    <child link="leg_2_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_3_L" type="revolute">
     <parent link="module_3"/>
@@ -1044,6 +1302,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_3_L" type="fixed">
+    <parent link="foot_3_L"/>
+    <child link="leg_3_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_3_R" type="revolute">
     <parent link="module_3"/>
     <child link="hip_3_R"/>
@@ -1057,6 +1320,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_3_R" type="fixed">
+    <parent link="foot_3_R"/>
+    <child link="leg_3_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_4_L" type="revolute">
     <parent link="module_4"/>
@@ -1072,6 +1340,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_4_L" type="fixed">
+    <parent link="foot_4_L"/>
+    <child link="leg_4_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_4_R" type="revolute">
     <parent link="module_4"/>
     <child link="hip_4_R"/>
@@ -1085,6 +1358,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_4_R" type="fixed">
+    <parent link="foot_4_R"/>
+    <child link="leg_4_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_5_L" type="revolute">
     <parent link="module_5"/>
@@ -1100,6 +1378,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_5_L" type="fixed">
+    <parent link="foot_5_L"/>
+    <child link="leg_5_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_5_R" type="revolute">
     <parent link="module_5"/>
     <child link="hip_5_R"/>
@@ -1113,5 +1396,10 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_5_R" type="fixed">
+    <parent link="foot_5_R"/>
+    <child link="leg_5_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
 </robot>

@@ -41,6 +41,14 @@
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_1">
     <inertial>
@@ -56,6 +64,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="module_2">
@@ -73,6 +89,14 @@
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_3">
     <inertial>
@@ -88,6 +112,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="module_4">
@@ -105,6 +137,14 @@
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_5">
     <inertial>
@@ -121,6 +161,14 @@
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_6">
     <inertial>
@@ -136,6 +184,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="yaw_link_0">
@@ -320,11 +376,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_0_L">
+  <link name="leg_0_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -336,6 +392,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_0_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -372,11 +443,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_0_R">
+  <link name="leg_0_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -388,6 +459,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_0_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -424,11 +510,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_1_L">
+  <link name="leg_1_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -440,6 +526,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_1_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -476,11 +577,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_1_R">
+  <link name="leg_1_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -492,6 +593,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_1_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -528,11 +644,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_2_L">
+  <link name="leg_2_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -544,6 +660,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_2_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -580,11 +711,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_2_R">
+  <link name="leg_2_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -596,6 +727,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_2_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -632,11 +778,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_3_L">
+  <link name="leg_3_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -648,6 +794,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_3_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -684,11 +845,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_3_R">
+  <link name="leg_3_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -700,6 +861,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_3_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -736,11 +912,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_4_L">
+  <link name="leg_4_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -752,6 +928,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_4_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -788,11 +979,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_4_R">
+  <link name="leg_4_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -804,6 +995,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_4_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -840,11 +1046,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_5_L">
+  <link name="leg_5_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -856,6 +1062,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_5_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -892,11 +1113,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_5_R">
+  <link name="leg_5_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -908,6 +1129,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_5_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -944,11 +1180,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_6_L">
+  <link name="leg_6_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -960,6 +1196,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_6_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -996,11 +1247,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_6_R">
+  <link name="leg_6_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -1012,6 +1263,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_6_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -1120,6 +1386,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_0_L" type="fixed">
+    <parent link="foot_0_L"/>
+    <child link="leg_0_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_0_R" type="revolute">
     <parent link="module_0"/>
     <child link="hip_0_R"/>
@@ -1133,6 +1404,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_0_R" type="fixed">
+    <parent link="foot_0_R"/>
+    <child link="leg_0_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_1_L" type="revolute">
     <parent link="module_1"/>
@@ -1148,6 +1424,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_1_L" type="fixed">
+    <parent link="foot_1_L"/>
+    <child link="leg_1_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_1_R" type="revolute">
     <parent link="module_1"/>
     <child link="hip_1_R"/>
@@ -1161,6 +1442,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_1_R" type="fixed">
+    <parent link="foot_1_R"/>
+    <child link="leg_1_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_2_L" type="revolute">
     <parent link="module_2"/>
@@ -1176,6 +1462,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_2_L" type="fixed">
+    <parent link="foot_2_L"/>
+    <child link="leg_2_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_2_R" type="revolute">
     <parent link="module_2"/>
     <child link="hip_2_R"/>
@@ -1189,6 +1480,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_2_R" type="fixed">
+    <parent link="foot_2_R"/>
+    <child link="leg_2_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_3_L" type="revolute">
     <parent link="module_3"/>
@@ -1204,6 +1500,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_3_L" type="fixed">
+    <parent link="foot_3_L"/>
+    <child link="leg_3_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_3_R" type="revolute">
     <parent link="module_3"/>
     <child link="hip_3_R"/>
@@ -1217,6 +1518,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_3_R" type="fixed">
+    <parent link="foot_3_R"/>
+    <child link="leg_3_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_4_L" type="revolute">
     <parent link="module_4"/>
@@ -1232,6 +1538,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_4_L" type="fixed">
+    <parent link="foot_4_L"/>
+    <child link="leg_4_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_4_R" type="revolute">
     <parent link="module_4"/>
     <child link="hip_4_R"/>
@@ -1245,6 +1556,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_4_R" type="fixed">
+    <parent link="foot_4_R"/>
+    <child link="leg_4_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_5_L" type="revolute">
     <parent link="module_5"/>
@@ -1260,6 +1576,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_5_L" type="fixed">
+    <parent link="foot_5_L"/>
+    <child link="leg_5_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_5_R" type="revolute">
     <parent link="module_5"/>
     <child link="hip_5_R"/>
@@ -1273,6 +1594,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_5_R" type="fixed">
+    <parent link="foot_5_R"/>
+    <child link="leg_5_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_6_L" type="revolute">
     <parent link="module_6"/>
@@ -1288,6 +1614,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_6_L" type="fixed">
+    <parent link="foot_6_L"/>
+    <child link="leg_6_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_6_R" type="revolute">
     <parent link="module_6"/>
     <child link="hip_6_R"/>
@@ -1301,5 +1632,10 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_6_R" type="fixed">
+    <parent link="foot_6_R"/>
+    <child link="leg_6_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
 </robot>

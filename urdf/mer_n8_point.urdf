@@ -41,6 +41,14 @@
       <origin xyz="0 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_1">
     <inertial>
@@ -56,6 +64,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="module_2">
@@ -73,6 +89,14 @@
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_3">
     <inertial>
@@ -88,6 +112,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="module_4">
@@ -105,6 +137,14 @@
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_5">
     <inertial>
@@ -120,6 +160,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="module_6">
@@ -137,6 +185,14 @@
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
     </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
   </link>
   <link name="module_7">
     <inertial>
@@ -152,6 +208,14 @@
     <collision>
       <origin xyz="-0.063 0 0" rpy="0 0 0"/>
       <geometry><box size="0.08 0.06 0.036"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.018 0" rpy="0 0 0"/>
+      <geometry><box size="0.02 0.034 0.026"/></geometry>
     </collision>
   </link>
   <link name="yaw_link_0">
@@ -362,11 +426,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_0_L">
+  <link name="leg_0_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -378,6 +442,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_0_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -414,11 +493,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_0_R">
+  <link name="leg_0_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -430,6 +509,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_0_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -466,11 +560,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_1_L">
+  <link name="leg_1_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -482,6 +576,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_1_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -518,11 +627,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_1_R">
+  <link name="leg_1_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -534,6 +643,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_1_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -570,11 +694,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_2_L">
+  <link name="leg_2_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -586,6 +710,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_2_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -622,11 +761,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_2_R">
+  <link name="leg_2_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -638,6 +777,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_2_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -674,11 +828,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_3_L">
+  <link name="leg_3_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -690,6 +844,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_3_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -726,11 +895,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_3_R">
+  <link name="leg_3_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -742,6 +911,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_3_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -778,11 +962,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_4_L">
+  <link name="leg_4_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -794,6 +978,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_4_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -830,11 +1029,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_4_R">
+  <link name="leg_4_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -846,6 +1045,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_4_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -882,11 +1096,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_5_L">
+  <link name="leg_5_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -898,6 +1112,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_5_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -934,11 +1163,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_5_R">
+  <link name="leg_5_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -950,6 +1179,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_5_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -986,11 +1230,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_6_L">
+  <link name="leg_6_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -1002,6 +1246,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_6_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -1038,11 +1297,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_6_R">
+  <link name="leg_6_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -1054,6 +1313,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_6_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -1090,11 +1364,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_7_L">
+  <link name="leg_7_L">
     <inertial>
-      <origin xyz="0 0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 0.027 0" rpy="0 0 0"/>
@@ -1106,6 +1380,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_7_L">
+    <inertial>
+      <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -1142,11 +1431,11 @@
       <geometry><box size="0.026 0.034 0.02"/></geometry>
     </collision>
   </link>
-  <link name="foot_7_R">
+  <link name="leg_7_R">
     <inertial>
-      <origin xyz="0 -0.0397629 -0.0144804" rpy="0 0 0"/>
-      <mass value="0.0061445"/>
-      <inertia ixx="4.14968e-06" ixy="0" ixz="0" iyy="2.26315e-06" iyz="-1.26675e-06" izz="1.94114e-06"/>
+      <origin xyz="0 -0.0380656 -0.0102459" rpy="0 0 0"/>
+      <mass value="0.00549"/>
+      <inertia ixx="3.07047e-06" ixy="0" ixz="0" iyy="1.33242e-06" iyz="-8.96311e-07" izz="1.78612e-06"/>
     </inertial>
     <visual>
       <origin xyz="0 -0.027 0" rpy="0 0 0"/>
@@ -1158,6 +1447,21 @@
       <geometry><box size="0.006 0.006 0.05"/></geometry>
       <material name="leg"/>
     </visual>
+    <collision>
+      <origin xyz="0 -0.035 0" rpy="0 0 0"/>
+      <geometry><box size="0.008 0.038 0.006"/></geometry>
+    </collision>
+    <collision>
+      <origin xyz="0 -0.054 -0.025" rpy="0 0 0"/>
+      <geometry><box size="0.006 0.006 0.05"/></geometry>
+    </collision>
+  </link>
+  <link name="foot_7_R">
+    <inertial>
+      <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
+      <mass value="0.000654498"/>
+      <inertia ixx="6.54498e-09" ixy="0" ixz="0" iyy="6.54498e-09" iyz="0" izz="6.54498e-09"/>
+    </inertial>
     <visual>
       <origin xyz="0 -0.054 -0.05" rpy="0 0 0"/>
       <geometry><sphere radius="0.005"/></geometry>
@@ -1280,6 +1584,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_0_L" type="fixed">
+    <parent link="foot_0_L"/>
+    <child link="leg_0_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_0_R" type="revolute">
     <parent link="module_0"/>
     <child link="hip_0_R"/>
@@ -1293,6 +1602,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_0_R" type="fixed">
+    <parent link="foot_0_R"/>
+    <child link="leg_0_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_1_L" type="revolute">
     <parent link="module_1"/>
@@ -1308,6 +1622,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_1_L" type="fixed">
+    <parent link="foot_1_L"/>
+    <child link="leg_1_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_1_R" type="revolute">
     <parent link="module_1"/>
     <child link="hip_1_R"/>
@@ -1321,6 +1640,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_1_R" type="fixed">
+    <parent link="foot_1_R"/>
+    <child link="leg_1_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_2_L" type="revolute">
     <parent link="module_2"/>
@@ -1336,6 +1660,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_2_L" type="fixed">
+    <parent link="foot_2_L"/>
+    <child link="leg_2_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_2_R" type="revolute">
     <parent link="module_2"/>
     <child link="hip_2_R"/>
@@ -1349,6 +1678,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_2_R" type="fixed">
+    <parent link="foot_2_R"/>
+    <child link="leg_2_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_3_L" type="revolute">
     <parent link="module_3"/>
@@ -1364,6 +1698,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_3_L" type="fixed">
+    <parent link="foot_3_L"/>
+    <child link="leg_3_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_3_R" type="revolute">
     <parent link="module_3"/>
     <child link="hip_3_R"/>
@@ -1377,6 +1716,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_3_R" type="fixed">
+    <parent link="foot_3_R"/>
+    <child link="leg_3_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_4_L" type="revolute">
     <parent link="module_4"/>
@@ -1392,6 +1736,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_4_L" type="fixed">
+    <parent link="foot_4_L"/>
+    <child link="leg_4_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_4_R" type="revolute">
     <parent link="module_4"/>
     <child link="hip_4_R"/>
@@ -1405,6 +1754,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_4_R" type="fixed">
+    <parent link="foot_4_R"/>
+    <child link="leg_4_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_5_L" type="revolute">
     <parent link="module_5"/>
@@ -1420,6 +1774,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_5_L" type="fixed">
+    <parent link="foot_5_L"/>
+    <child link="leg_5_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_5_R" type="revolute">
     <parent link="module_5"/>
     <child link="hip_5_R"/>
@@ -1433,6 +1792,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_5_R" type="fixed">
+    <parent link="foot_5_R"/>
+    <child link="leg_5_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_6_L" type="revolute">
     <parent link="module_6"/>
@@ -1448,6 +1812,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_6_L" type="fixed">
+    <parent link="foot_6_L"/>
+    <child link="leg_6_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_6_R" type="revolute">
     <parent link="module_6"/>
     <child link="hip_6_R"/>
@@ -1461,6 +1830,11 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_6_R" type="fixed">
+    <parent link="foot_6_R"/>
+    <child link="leg_6_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
   <joint name="shoulder_7_L" type="revolute">
     <parent link="module_7"/>
@@ -1476,6 +1850,11 @@
     <axis xyz="1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
   </joint>
+  <joint name="leg_mount_7_L" type="fixed">
+    <parent link="foot_7_L"/>
+    <child link="leg_7_L"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
   <joint name="shoulder_7_R" type="revolute">
     <parent link="module_7"/>
     <child link="hip_7_R"/>
@@ -1489,5 +1868,10 @@
     <origin xyz="0 -0.03 0" rpy="0 0 0"/>
     <axis xyz="-1 0 0"/>
     <limit lower="-0.523599" upper="1.5708" effort="0.93" velocity="8.4823"/>
+  </joint>
+  <joint name="leg_mount_7_R" type="fixed">
+    <parent link="foot_7_R"/>
+    <child link="leg_7_R"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
   </joint>
 </robot>

@@ -90,8 +90,8 @@ def _inspect(args: argparse.Namespace) -> int:
     print(f"gait family: A_leg = {args.a_leg:.4f} rad, phi_lb = {args.phase_lb:.4f} rad, "
           f"S_n = {args.sn:g}, d = 0.5 (geometric mechanics: quasi-static Coulomb friction)")
     sc_note = " (the yaw limit: no collision)" if p.a_sc >= g.limits.yaw else ""
-    print(f"A_SC {p.a_sc:.4f} rad ({math.degrees(p.a_sc):.1f} deg): adjacent feet 1 cm "
-          f"apart{sc_note}")
+    print(f"A_SC {p.a_sc:.4f} rad ({math.degrees(p.a_sc):.1f} deg): legs, servo cases or "
+          f"bodies of neighbouring modules touch, or adjacent feet come within 1 cm{sc_note}")
     if p.a_b_star is None:
         print(f"A_b* beyond {g.limits.yaw:.4f} rad (the yaw limit): the stride still grows there")
     else:

@@ -98,6 +98,12 @@ YAW_TO_PITCH = 0.045   # yaw axis to pitch axis (the yaw link)
 SHOULDER_OUT = 0.005   # module body side to shoulder axis
 LINK_BOX = (0.036, 0.034, 0.0285)  # yaw link collision box: the pitch servo case
 HIP_BOX = (0.026, 0.034, 0.020)    # hip collision box: the lift servo case (XC330)
+BAR = (0.008, 0.006)   # leg bar cross-section (x, z): printed rod from the lift axis out
+SHANK = 0.006          # shank square cross-section: the rod down to the foot
+# The bar's collision starts this far out from the lift axis: its own lift servo's case
+# (the hip box, 6 mm past the axis) then never touches it at any lift angle.
+BAR_CLEAR = 0.016
+SHOULDER_CASE = (0.020, 0.034, 0.026)  # shoulder servo case (XC330: W x H x D)
 MARKER_LIFT = 0.010    # marker centre above the highest collision geometry
 
 
@@ -201,6 +207,24 @@ class RobotGeometry:
             z = z0 + f.radius - rc * math.cos(phi)
             shapes.append(Box((f.width, chord, f.thickness), (0.0, y, z), s * phi))
         return shapes
+
+    def leg_shapes(self, side: str) -> list[Box]:
+        """Collision shapes of leg_{i}_{side} (the rod: bar out, shank down to the foot)
+        in the lift-axis frame, the same frame as ``foot_shapes``."""
+        s = SIDE_SIGN[side]
+        end = self.foot_shapes(side)[0].xyz   # the sphere's centre, or the arc's first box
+        reach = abs(end[1])
+        bar_len = max(reach - BAR_CLEAR, 1e-3)
+        bar = Box((BAR[0], bar_len, BAR[1]), (0.0, s * (BAR_CLEAR + bar_len / 2), 0.0))
+        shank_len = max(-end[2], 1e-3)
+        shank = Box((SHANK, SHANK, shank_len), (0.0, end[1], -shank_len / 2))
+        return [bar, shank]
+
+    def shoulder_servo_box(self, side: str) -> Box:
+        """The shoulder servo's case in the module frame (the case of an XC330, W along
+        x, H along y, D vertical), its outer end on the shoulder axis."""
+        s = SIDE_SIGN[side]
+        return Box(SHOULDER_CASE, (0.0, s * (self.shoulder_y - SHOULDER_CASE[1] / 2), 0.0))
 
     def collision_top(self) -> float:
         """Highest point of any collision geometry at rest, in module-frame z, m."""

@@ -114,11 +114,12 @@ def foot_names(n_pairs: int) -> tuple[str, ...]:
 
 
 def link_names(n_pairs: int) -> tuple[str, ...]:
-    """All URDF links: modules, yaw links, hips, feet."""
+    """All URDF links: modules, yaw links, hips, feet, and the legs' rods."""
     legs = [(i, s) for i in range(n_pairs) for s in SIDES]
     return (tuple(f"module_{i}" for i in range(n_pairs))
             + tuple(f"yaw_link_{k}" for k in range(n_pairs - 1))
-            + tuple(f"hip_{i}_{s}" for i, s in legs) + foot_names(n_pairs))
+            + tuple(f"hip_{i}_{s}" for i, s in legs) + foot_names(n_pairs)
+            + tuple(f"leg_{i}_{s}" for i, s in legs))
 
 
 def default_servos(n_pairs: int) -> tuple[ServoEntry, ...]:

@@ -5,9 +5,10 @@ Kinematic tree (root ``module_0``, the head)::
     module_k --yaw_k (z)--> yaw_link_k --pitch_k (y)--> module_{k+1}
     module_i --shoulder_i_s (vertical)--> hip_i_s --lift_i_s (along x)--> foot_i_s
 
-``foot_i_s`` is the whole leg beyond the lift axis; its only collision shapes are the
-foot (a sphere, or the C-leg's arc of boxes), so any contact of that link is a foot
-contact. Axes follow docs/contracts.md: shoulder > 0 swings the foot to +x and lift > 0
+``foot_i_s`` is the foot beyond the lift axis (a sphere, or the C-leg's arc of boxes),
+so any contact of that link is a foot contact; the rod that carries it (bar and shank)
+is ``leg_i_s``, fixed to the foot, with its own collision boxes, so the legs of adjacent
+modules collide as solid rods and a rod on a block is not a foot contact. Axes follow docs/contracts.md: shoulder > 0 swings the foot to +x and lift > 0
 raises it on both sides (left axes -z / +x, right axes +z / -x); yaw > 0 turns the next
 module counter-clockwise; pitch about +y.
 
@@ -25,12 +26,11 @@ import math
 import numpy as np
 
 from .catalog import (BRACKET_MASS, ELECTRONICS_MASS, LEG_DENSITY, PLATE_DENSITY, SERVOS)
-from .geometry import HIP_BOX, LINK_BOX, SIDE_SIGN, SIDES, Box, RobotGeometry, Sphere
+from .geometry import (BAR, HIP_BOX, LINK_BOX, SHANK, SIDE_SIGN, SIDES, Box, RobotGeometry,
+                       Sphere)
 from .spec import RobotSpec
 
 PLATE_THICKNESS = 0.004
-BAR = (0.008, 0.006)      # leg bar cross-section (x, z), m
-SHANK = 0.006             # shank square cross-section, m
 BRACKET_BOX = (0.010, 0.010, 0.010)
 
 COLORS = {
@@ -123,6 +123,13 @@ class _Writer:
                  f'effort="{_f(servo.stall_torque)}" velocity="{_f(servo.no_load_speed)}"/>')
         self.add("  </joint>")
 
+    def fixed_joint(self, name, parent, child) -> None:
+        self.add(f'  <joint name="{name}" type="fixed">')
+        self.add(f'    <parent link="{parent}"/>')
+        self.add(f'    <child link="{child}"/>')
+        self.add('    <origin xyz="0 0 0" rpy="0 0 0"/>')
+        self.add("  </joint>")
+
 
 def _servo_box(model: str, xyz, along: str) -> tuple[_Part, Box]:
     """A servo case as a part and a visual box; ``along`` orders (W, H, D) onto x, y, z."""
@@ -180,7 +187,8 @@ def urdf_text(spec: RobotSpec) -> str:
             parts.append(part)
         if i > 0:  # the pitch servo's output frame
             parts.append(_Part(BRACKET_MASS, (cx + b.size[0] / 2, 0.0, 0.0), BRACKET_BOX))
-        link(f"module_{i}", parts, [box], visuals)
+        cases = [g.shoulder_servo_box(s) for s in SIDES]
+        link(f"module_{i}", parts, [box] + cases, visuals)
 
     for k in range(n - 1):
         lb = g.yaw_link_box()
@@ -204,14 +212,15 @@ def urdf_text(spec: RobotSpec) -> str:
             shank_len = max(-end[2], 1e-3)
             shank = Box((SHANK, SHANK, shank_len), (0.0, end[1], -shank_len / 2))
             parts = [_box_part(LEG_DENSITY, bar), _box_part(LEG_DENSITY, shank)]
+            link(f"leg_{i}_{s}", parts, g.leg_shapes(s), [(bar, "leg"), (shank, "leg")])
+            parts = []
             for f in feet:
                 if isinstance(f, Sphere):
                     parts.append(_Part(LEG_DENSITY * 4 / 3 * math.pi * f.radius ** 3, f.xyz,
                                        radius=f.radius))
                 else:
                     parts.append(_box_part(LEG_DENSITY, f))
-            visuals = [(bar, "leg"), (shank, "leg")] + [(f, "foot") for f in feet]
-            link(f"foot_{i}_{s}", parts, feet, visuals)
+            link(f"foot_{i}_{s}", parts, feet, [(f, "foot") for f in feet])
 
     for k in range(n - 1):
         w.joint(f"yaw_{k}", f"module_{k}", f"yaw_link_{k}", (g.center_x(k) + g.yaw_x, 0, 0),
@@ -226,5 +235,6 @@ def urdf_text(spec: RobotSpec) -> str:
                     -lim.shoulder, lim.shoulder, model[f"shoulder_{i}_{s}"])
             w.joint(f"lift_{i}_{s}", f"hip_{i}_{s}", f"foot_{i}_{s}", (0, sg * g.legs.hip, 0),
                     (sg, 0, 0), lim.lift_min, lim.lift_max, model[f"lift_{i}_{s}"])
+            w.fixed_joint(f"leg_mount_{i}_{s}", f"foot_{i}_{s}", f"leg_{i}_{s}")
     w.add("</robot>")
     return "\n".join(w.lines) + "\n"

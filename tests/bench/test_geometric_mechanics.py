@@ -153,8 +153,10 @@ def test_predictions_and_the_self_collision_limit(gm6):
     assert cleg.a_b_star is not None and cleg.a_sc < cleg.a_b_star
     assert cleg.a_b_best == cleg.a_sc
     p = gm6.predict()
-    # point feet never collide (urdf/README.md), so the height function's optimum binds
-    assert p.a_sc == pytest.approx(math.pi / 2) and p.a_b_best == p.a_b_star
+    # the 12-legged robot's solid legs collide below its A_b* (the paper: A_SC < A_b*
+    # for N < 7), so the self-collision limit binds there too
+    assert p.a_sc < p.a_b_star and p.a_b_best == p.a_sc
     k = int(np.argmax(p.strides))
     assert abs(p.amplitudes[k] - p.a_b_star) < 0.011
-    assert p.stride_best == pytest.approx(p.strides.max(), rel=0.01)
+    assert p.stride_best == pytest.approx(float(gm6.stride(p.a_sc)[0]), rel=1e-9)
+    assert p.stride_best < p.strides.max()

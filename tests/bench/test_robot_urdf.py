@@ -42,12 +42,16 @@ def test_canonical_files_are_the_generator_output(name):
 def test_loads_in_pybullet_and_yourdfpy_alike(name, client):
     spec = load_robot(name)
     n = spec.n_pairs
-    body, joints = _load(client, spec)
+    body, everything = _load(client, spec)
+    joints = {k: v for k, v in everything.items() if v[1][2] == pb.JOINT_REVOLUTE}
     assert len(joints) == 2 * (n - 1) + 4 * n  # N = 6: 34
     assert set(joints) == set(spec.joint_names())
+    # the legs' rods are fixed to their feet
+    assert set(everything) - set(joints) == {f"leg_mount_{i}_{s}" for i in range(n)
+                                             for s in "LR"}
     urdf = yourdfpy.URDF.load(str(urdf_dir() / f"{name}.urdf"), build_scene_graph=False,
                               load_meshes=False, build_collision_scene_graph=False)
-    assert set(urdf.joint_map) == set(joints)
+    assert set(urdf.joint_map) == set(everything)
     for jname, (_, info) in joints.items():
         lim = urdf.joint_map[jname].limit
         assert (info[8], info[9], info[10], info[11]) == pytest.approx(
@@ -125,9 +129,12 @@ def test_rest_posture_stands_on_the_feet_and_markers_are_visible(name, client):
     lows = {lk: pb.getAABB(body, lk, physicsClientId=client)[0][2] for lk in links}
     tops = [pb.getAABB(body, lk, physicsClientId=client)[1][2] for lk in links]
     # AABBs carry pybullet's collision margin; a few mm is the tolerance
+    rods = {j for n, (j, _) in joints.items() if n.startswith("leg_mount_")}
     for lk in feet:
         assert lows[lk] == pytest.approx(0.0, abs=0.003)
-    assert min(v for lk, v in lows.items() if lk not in feet) > 0.025  # body clears ground
+    # the legs' rods end inside their feet; everything else is the body
+    assert min(lows[lk] for lk in rods) > 0.003
+    assert min(v for lk, v in lows.items() if lk not in feet | rods) > 0.025
     top = max(tops)
     index = {"module_0": -1} | {info[12].decode(): j for j, info in joints.values()}
     for m in spec.markers:
@@ -148,8 +155,9 @@ def test_standing_in_simulation(client):
                                                           physicsClientId=client),
                                physicsClientId=client)
     body, joints = _load(client, spec)
-    ids = [j for j, _ in joints.values()]
-    forces = [info[10] for _, info in joints.values()]
+    revolute = [(j, info) for j, info in joints.values() if info[2] == pb.JOINT_REVOLUTE]
+    ids = [j for j, _ in revolute]
+    forces = [info[10] for _, info in revolute]
     pb.setJointMotorControlArray(body, ids, pb.POSITION_CONTROL, targetPositions=[0] * len(ids),
                                  forces=forces, physicsClientId=client)
     for _ in range(240):
