@@ -147,7 +147,9 @@ class DiagnosticsRecorder:
         self.w = world
         self.every = every
         self.feet = world.foot_names
-        self.body_links = tuple(n for n in world.link_names if not n.startswith("foot_"))
+        # the body: modules, yaw links, hips (not the feet, nor the legs' rods above them)
+        self.body_links = tuple(n for n in world.link_names
+                                if not n.startswith(("foot_", "leg_")))
         self._foot_row = {world.link_names.index(f): k for k, f in enumerate(self.feet)}
         self.rows: dict[str, list] = {k: [] for k in (
             "t", "normal", "friction", "self_normal", "demand", "motor", "bound", "applied",

@@ -52,7 +52,7 @@ def test_clearance_analytic_straight_body():
     g = load_robot("mer_n6_point").geometry
     p, l_ = g.body.module_pitch, g.legs.length
     # A_b = 0 and A_leg = 0: feet stand module_pitch apart, minus the 1 cm foot
-    assert min_clearance(g, 0.0, a_leg=0.0) == pytest.approx(p - 0.010, abs=1e-12)
+    assert min_clearance(g, 0.0, a_leg=0.0, solids=False) == pytest.approx(p - 0.010, abs=1e-12)
     # A_b = 0, t = 0: left shoulders A cos(-2 pi i/6); feet 0 and 1 are at angles
     # A and A/2 on circles of radius l whose centres lie p apart along x
     a = 0.3
@@ -73,7 +73,8 @@ def test_a_sc_is_the_boundary():
 def test_a_sc_zero_when_feet_collide_standing_still():
     # 16 cm "point" feet on a 15.4 cm module pitch overlap with a straight body
     spec = default_robot_spec(4, foot_shape=Foot(type="point", diameter=0.16))
-    assert min_clearance(spec.geometry, 0.0, a_leg=0.0) == pytest.approx(0.154 - 0.16)
+    assert min_clearance(spec.geometry, 0.0, a_leg=0.0, solids=False) == pytest.approx(
+        0.154 - 0.16)
     assert a_sc(spec.geometry) == 0.0
 
 
