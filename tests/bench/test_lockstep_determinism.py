@@ -26,7 +26,8 @@ CONDITIONS = [("flat", False), ("flat", True), ("rg032", False), ("rg032", True)
 
 def _argv(out, terrain, mavlink, port):
     argv = [sys.executable, "-m", "bench.cli", "run", "--clock", "lockstep", "--terrain",
-            terrain, "--seed", "3", "--duration", "1.2", "--out", str(out), "--quiet"]
+            terrain, "--seed", "3", "--duration", "1.2", "--out", str(out), "--quiet",
+            "--no-plots"]   # nothing compared; eight at once took minutes to draw under load
     if mavlink:
         argv += ["--mavlink", f"udpout:127.0.0.1:{port}"]
     return argv
@@ -44,36 +45,17 @@ def runs(tmp_path_factory):
                                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                           text=True)
     for out, p in procs.items():
-        log, _ = p.communicate(timeout=240)
+        log, _ = p.communicate(timeout=600)
         assert p.returncode == 0, f"{out.name}: exit {p.returncode}\n{log[-2000:]}"
     return root
-
-
-def _until_stop(path, stop_s=1.2):
-    """The capture's lines up to the run's stop instant (its header included)."""
-    lines = path.read_text().splitlines()
-    return [ln for ln in lines if '"t": ' not in ln or json.loads(ln)["t"] < stop_s]
-
-
-@pytest.mark.parametrize("terrain,mavlink", CONDITIONS)
-@pytest.mark.xfail(strict=False, reason=(
-    "known defect (docs/clocks.md): now and then, the firmware's shutdown after the "
-    "bench's SIGTERM starts one poll cost (5 us) later in the bus capture"))
-def test_the_shutdown_after_sigterm_is_identical_too(runs, terrain, mavlink):
-    a = runs / f"{terrain}-{'mav' if mavlink else 'nomav'}-a"
-    b = runs / f"{terrain}-{'mav' if mavlink else 'nomav'}-b"
-    assert (a / "bus_capture.jsonl").read_bytes() == (b / "bus_capture.jsonl").read_bytes()
 
 
 @pytest.mark.parametrize("terrain,mavlink", CONDITIONS)
 def test_two_lockstep_runs_write_identical_logs(runs, terrain, mavlink):
     a = runs / f"{terrain}-{'mav' if mavlink else 'nomav'}-a"
     b = runs / f"{terrain}-{'mav' if mavlink else 'nomav'}-b"
-    for name in COMPARED:
-        if name == "bus_capture.jsonl":
-            assert _until_stop(a / name) == _until_stop(b / name), f"{name} differs"
-        else:
-            assert (a / name).read_bytes() == (b / name).read_bytes(), f"{name} differs"
+    for name in COMPARED:   # the capture whole: the SIGTERM shutdown lands alike too
+        assert (a / name).read_bytes() == (b / name).read_bytes(), f"{name} differs"
     s = json.loads((a / "summary.json").read_text())
     # a real run: the whole firmware life on the bus, the world stepped, no overruns
     assert s["stop_reason"] == "duration" and s["firmware_exit_code"] == 0
