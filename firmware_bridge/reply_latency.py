@@ -16,7 +16,6 @@ kernel's pty hand-off), so the lateness here is a lower bound on the firmware's 
 from __future__ import annotations
 
 from array import array
-
 from collections import deque
 from typing import Any
 

@@ -12,7 +12,6 @@ Typical use by the run loop::
 from __future__ import annotations
 
 from array import array
-
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any

@@ -40,9 +40,10 @@ from __future__ import annotations
 import select
 import time
 from abc import ABC, abstractmethod
+from array import array
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 from firmware_bridge.errors import MerbenchError
 
@@ -175,7 +176,7 @@ class WallClock(Clock):
         self.overrun_s = overrun_s
         self.max_lag_s = max_lag_s
         self.pacer: Pacer | None = None
-        self._late: list[float] = []
+        self._late = array("d")   # every step's lateness, s: 8 bytes a step for the run
 
     def bind(self, world: Any, bus: Any) -> None:
         super().bind(world, bus)
@@ -224,7 +225,7 @@ class WallClock(Clock):
         return {"overruns": p.overruns, "worst_lateness_ms": round(p.worst_lateness * 1e3, 3)}
 
 
-def paced_summary(p: Pacer, overrun_s: float, late_s: list[float]) -> dict[str, Any]:
+def paced_summary(p: Pacer, overrun_s: float, late_s: Sequence[float]) -> dict[str, Any]:
     """The summary part of a clock paced by ``p`` on the wall clock (steps, overruns over
     ``overrun_s`` s, lateness of each step ``late_s`` s)."""
     return {"physics_steps": p.steps, "overruns": p.overruns, "resyncs": p.resyncs,
@@ -235,11 +236,11 @@ def paced_summary(p: Pacer, overrun_s: float, late_s: list[float]) -> dict[str, 
             "fell_behind_realtime": bool(p.overruns)}
 
 
-def lateness_ms(late_s: list[float]) -> dict[str, Any]:
+def lateness_ms(late_s: Sequence[float]) -> dict[str, Any]:
     """How late steps started (ms): median, p99, max, and counts over 1 and 2 ms."""
     import numpy as np
 
-    late = np.asarray(late_s, float) * 1e3
+    late = np.array(late_s, float) * 1e3
     if not late.size:
         return {}
     return {"p50": round(float(np.median(late)), 4), "p99": round(float(np.percentile(late, 99)), 4),

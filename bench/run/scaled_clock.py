@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import select
 import time
+from array import array
 from pathlib import Path
 from typing import Any, Callable
 
@@ -54,7 +55,7 @@ class ScaledClock(Clock):
         self.overrun_s, self.max_lag_s = overrun_s, max_lag_s
         self.channel: Channel | None = None
         self.pacer: Pacer | None = None
-        self._late: list[float] = []
+        self._late = array("d")   # every step's lateness, s: 8 bytes a step for the run
         self._attach_files: list[Path] = []
         self._events: list[dict[str, Any]] = []
         self._next_behind = float("-inf")

@@ -8,7 +8,6 @@ part is the contact matrix (``matrix``), from which the duty factor is measured.
 from __future__ import annotations
 
 from array import array
-
 from pathlib import Path
 from typing import Sequence
 

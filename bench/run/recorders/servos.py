@@ -9,7 +9,6 @@ found.
 from __future__ import annotations
 
 from array import array
-
 from pathlib import Path
 from typing import Sequence
 

@@ -10,7 +10,6 @@ link, module_0, not its inertial frame), then one column per joint in robot-spec
 from __future__ import annotations
 
 from array import array
-
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
