@@ -1,8 +1,13 @@
 """End to end: the reference firmware, as a child process on a wire-timed pty bus,
-drives the simulated 12-legged MER in real time.
+drives the simulated 12-legged MER.
 
-These tests run in real time (a few gait periods each), so they are the slow part of
-the suite; each asserts on the run directory a user would look at.
+The walks run under the lockstep clock (docs/clocks.md): the firmware's time is the
+world's, so the machine's load changes nothing and the values are asserted tightly (a
+2 s gait period in sim time, 200 control ticks a period, every Contact Mask the hub sent
+counted by the firmware). The signal tests (a killed firmware, Ctrl-C, kill -9, serve)
+stay on the wall clock, and the killed-firmware run is the wall clock's smoke test of the
+reference firmware. They are the slow part of the suite (a few gait periods each, about
+5-15 s of wall time on 2 idle cores); each asserts on the run directory a user would look at.
 """
 
 import csv
@@ -33,8 +38,8 @@ FILES = ("meta.json", "truth.csv", "servos.csv", "contacts.csv", "bus_capture.js
          "events.jsonl", "summary.json", "trajectory.png", "displacement.png", "firmware.log")
 
 
-def run(tmp_path, name, **kw) -> dict:
-    cfg = RunConfig(run_dir=tmp_path / name, progress=False, **kw)
+def run(tmp_path, name, clock="lockstep", **kw) -> dict:
+    cfg = RunConfig(run_dir=tmp_path / name, progress=False, clock=clock, **kw)
     res = Run(cfg).execute()
     return res
 
@@ -54,10 +59,11 @@ def periods(run_dir: Path) -> list[tuple[float, float]]:
 
 
 def csv_table(path: Path) -> tuple[list[str], np.ndarray]:
-    """A run CSV read with the standard library (not the project's readers)."""
+    """A run CSV read with the standard library (not the project's readers); an empty
+    cell is NaN."""
     with open(path, newline="") as f:
         rows = list(csv.reader(f))
-    return rows[0], np.array(rows[1:], dtype=float)
+    return rows[0], np.array([[v if v else "nan" for v in r] for r in rows[1:]], dtype=float)
 
 
 def capture_packets(run_dir: Path) -> list[tuple[str, object]]:
@@ -134,10 +140,13 @@ def test_reference_firmware_walks_forward_on_flat(flat_open):
     s = assert_complete(flat_open.run_dir)
     assert s["stop_reason"] == "firmware exited" and s["firmware_exit_code"] == 0
     assert s["bl_per_cycle"] > 0.15
-    # the firmware's 2 s period is wall time; the estimate is in sim time, which a loaded
-    # machine runs slower than real time (the summary says how much slower)
-    rtf = min(s["sim_time_s"] / s["wall_time_s"], 1.0)
-    assert s["gait_period_s"] == pytest.approx(2.0 * rtf, rel=0.03)
+    # in lockstep the firmware's 2 s period is sim time: the log's estimate is 2 s to
+    # within a physics step or two, and the firmware ran 4 periods of 200 ticks, none late
+    assert s["gait_period_s"] == pytest.approx(2.0, abs=0.01)
+    assert period_ticks(flat_open.run_dir) == [200] * 4
+    assert "800 ticks in 8.000 s = 100.00 Hz achieved (requested 100 Hz), late 0, skipped 0" \
+        in (flat_open.run_dir / "firmware.log").read_text()
+    assert s["bus"]["reply_lateness_ms"]["over_sdk_timeout"] == 0
     # heading drift: the path's direction stays within 15 degrees of the start heading
     assert abs(s["heading_drift_rad"]) < math.radians(15)
     ev = [e["kind"] for e in events(flat_open.run_dir)]
@@ -157,7 +166,7 @@ def test_the_logs_have_their_rates_columns_and_ranges(flat_open):
                         "head_qy", "head_qz", "head_qw"] and len(head) == 9 + 34
     physics_dt = 1 / json.loads((run_dir / "meta.json").read_text())["physics"]["rate"]
     assert_rate(truth[:, 0], 120, physics_dt)
-    assert np.all(np.diff(truth[:, 1]) >= 0)                              # wall time moves on
+    assert np.isnan(truth[:, 1]).all()                 # lockstep logs no wall time (docs/clocks.md)
     assert np.linalg.norm(truth[:, 5:9], axis=1) == pytest.approx(1.0, abs=1e-5)
     head, servos = csv_table(run_dir / "servos.csv")
     names = [h[:-len("_goal")] for h in head[1::4]]
@@ -194,7 +203,9 @@ def test_duty_factor_is_half_without_and_lower_with_a_vertical_wave(flat_open, t
     res = run(tmp_path, "ap20", terrain="flat", start=FLAT_START, firmware_mode="open",
               firmware_args="--ap pi/9 --cycles 4", distance=None, duration=30)
     d1 = res.summary["duty_factor"]
-    assert d1 < d0 - 0.05, (d0, d1)
+    # the vertical wave lifts each foot for part of its stance: well below (0.33 here)
+    assert d1 < d0 - 0.1, (d0, d1)
+    assert period_ticks(res.run_dir) == [200] * 4
 
 
 def test_siso_raises_the_vertical_wave_when_feet_miss_contact_on_rg032(tmp_path):
@@ -208,29 +219,25 @@ def test_siso_raises_the_vertical_wave_when_feet_miss_contact_on_rg032(tmp_path)
     ticks = period_ticks(res.run_dir)
     feet = np.array([[m >> b & 1 for b in range(12)] for m in masks], dtype=float)
     d_printed = np.array([d for d, _ in p])
-    late = len(masks) - sum(ticks)
-    # a reply the firmware gave up on (past the SDK's timeout, on a loaded machine) is on
-    # the wire but not in its count: each can move the contact total by 12 feet at most
-    assert 0 <= late <= 0.05 * sum(ticks)
-    # (d_hat is printed to 4 decimals: up to 5e-5 of each period's 12 x ticks foot-ticks)
-    printed_total = (d_printed * np.array(ticks)).sum() * 12
-    assert abs(feet.sum() - printed_total) <= 12 * late + 12 * 5e-5 * sum(ticks) + 1e-9
-    if late == 0:
-        ends = np.cumsum(ticks)
-        d_wire = [feet[e - n:e].mean() for e, n in zip(ends, ticks)]
-        assert d_printed == pytest.approx(d_wire, abs=1e-4)
+    # in lockstep no reply is ever late: one mask a tick, 200 ticks a period, each
+    # period's d_hat the mean of its masks (printed to 4 decimals)
+    assert ticks == [200] * 3 and len(masks) == sum(ticks)
+    ends = np.cumsum(ticks)
+    d_wire = [feet[e - n:e].mean() for e, n in zip(ends, ticks)]
+    assert d_printed == pytest.approx(d_wire, abs=5e-5 + 1e-9)
     # the paper's law on each period: A_p = 3.2 (d - d_hat), d = 0.5, clamped to [0, pi/4]
     for d, a in p:
         assert a == pytest.approx(min(max(3.2 * (0.5 - d), 0.0), math.pi / 4), abs=2e-4)
-    # the world agrees: over the three periods (3 T of wall time before the firmware's
-    # exit, which is 3 T times the real-time factor of sim time), the feet's stance
-    # fraction in contacts.csv is the firmware's
+    # the world agrees: over the run's gait window (the three periods, in sim time), the
+    # feet's stance fraction in contacts.csv (100 Hz) is the firmware's (its 100 Hz reads
+    # of the hub fall between the same physics steps)
     s = res.summary
-    rtf = s["sim_time_s"] / s["wall_time_s"]
+    lo, hi = s["gait_window_s"]
+    assert hi - lo == pytest.approx(3 * 2.0, abs=0.05)
     _, contacts = csv_table(res.run_dir / "contacts.csv")
-    gait = contacts[contacts[:, 0] >= contacts[-1, 0] - 3 * 2.0 * min(rtf, 1.0)]
+    gait = contacts[(contacts[:, 0] >= lo) & (contacts[:, 0] < hi)]
     d_world = gait[:, 2:].mean()
-    assert d_world == pytest.approx(np.average(d_printed, weights=ticks), abs=0.05)
+    assert d_world == pytest.approx(np.average(d_printed, weights=ticks), abs=0.005)
     # on the blocks the feet miss contact: d_hat below the commanded 0.5 in some period,
     # and A_p rose above 0 there
     assert d_printed.min() < 0.45 and max(a for _, a in p) > 0.1
@@ -238,9 +245,11 @@ def test_siso_raises_the_vertical_wave_when_feet_miss_contact_on_rg032(tmp_path)
 
 def test_a_killed_firmware_leaves_a_complete_run(tmp_path):
     # The firmware dies mid-gait (SIGKILL): the run logs the crash and ends cleanly;
-    # the servos hold their last goals (no watchdog was set), as real ones would.
+    # the servos hold their last goals (no watchdog was set), as real ones would. On the
+    # wall clock (the default), killed 4 s of wall time in: the wall clock's smoke test.
     cfg = RunConfig(run_dir=tmp_path / "kill", terrain="flat", start=FLAT_START, progress=False,
                     firmware_mode="open", distance=None, duration=30)
+    assert cfg.clock == "wall"
     r = Run(cfg)
     killer_done = []
 
