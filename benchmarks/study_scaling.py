@@ -2,16 +2,21 @@
 per-trial overhead (set-up to tear-down) as a share of a 3-cycle trial.
 
 The same small study (N = 6 on flat ground, open loop, the firmware's default T = 2 s,
-3 cycles, ``--trials`` seeded trials) runs once with 1 worker and once with 2, each in
-a fresh directory, through ``bench.study.runner.run_study`` as ``merbench study`` does.
+3 cycles, ``--trials`` seeded trials) runs in each configuration of ``--configs``
+(launcher:workers, in that order), each in a fresh directory, through
+``bench.study.runner.run_study`` as ``merbench study`` does. The launcher is how each
+trial's ``merbench run`` starts (``bench.study.launch``): ``exec``, a fresh interpreter,
+or ``fork``, forked from a server that imported the bench once.
 
 - trials/hour: trials finished over the study's wall time, per configuration.
 - overhead: a trial's wall time (its ``merbench run`` process, start to exit) less the
   wall time of the 3 gait periods it exists for, i.e. Python and pybullet start-up, world and bus set-up,
   the firmware's ping, ease-in and torque-off, the run's plots and tear-down. Medians
-  over trials, 1-worker configuration (no contention between trials).
+  over trials, per 1-worker configuration (no contention between trials), so that the
+  two launchers are compared side by side in the same run.
 
     .venv/bin/python benchmarks/study_scaling.py --trials 4
+    .venv/bin/python benchmarks/study_scaling.py --configs exec:1,fork:1   # launchers only
 
 Real time: about 4 x 11 s + 4 x 11 s / 2 of wall time at the defaults. On a machine
 shared with other jobs the figures are noisy; the ratio is taken side by side.
@@ -20,6 +25,7 @@ shared with other jobs the figures are noisy; the ratio is taken side by side.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -44,12 +50,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--trials", type=int, default=4, help="trials per configuration (default 4)")
     ap.add_argument("--cycles", type=int, default=3, help="gait cycles a trial (default 3)")
-    ap.add_argument("--workers", default="1,2",
-                    help="worker counts to compare, run in this order (default 1,2)")
+    ap.add_argument("--configs", default="exec:1,fork:1,fork:2",
+                    help="launcher:workers to compare, run in this order "
+                         "(default exec:1,fork:1,fork:2)")
     args = ap.parse_args(argv)
 
     import pandas as pd
 
+    from bench.study.launch import LAUNCHERS
     from bench.study.runner import run_study
     from bench.study.spec import parse_study
     from bench.study.trial import firmware_default_period
@@ -59,45 +67,58 @@ def main(argv=None) -> int:
                                             "scaling.toml"), "scaling")
     period = firmware_default_period()
     gait_s = args.cycles * period
-    rows = []
+    configs = []
+    for c in args.configs.split(","):
+        launcher, _, w = c.partition(":")
+        if launcher not in LAUNCHERS or not w.isdigit() or int(w) < 1:
+            ap.error(f"--configs: {c!r} is not launcher:workers (launcher one of {LAUNCHERS})")
+        configs.append((launcher, int(w)))
+    rows, parts = [], {}
     with tempfile.TemporaryDirectory(prefix="study-scaling-") as tmp:
-        for w in (int(x) for x in args.workers.split(",")):
-            out = Path(tmp) / f"w{w}"
+        for n, (launcher, w) in enumerate(configs):
+            out = Path(tmp) / f"{n}-{launcher}-w{w}"
+            load0 = os.getloadavg()[0]
             t0 = time.monotonic()
-            res = run_study(spec, out, workers=w, progress=False)
+            res = run_study(spec, out, workers=w, progress=False, launcher=launcher)
             wall = time.monotonic() - t0
             df = pd.read_csv(out / "trials.csv")
             trial_wall = float(df["wall_time_s"].median())
             if w == 1:
-                parts = pd.DataFrame([breakdown(out / r["run_dir"], r["wall_time_s"], gait_s)
-                                      for _, r in df.iterrows()]).median()
-            rows.append({"workers": w, "trials": res.ran, "failed_attempts": res.failed_attempts,
+                parts[launcher] = pd.DataFrame([breakdown(out / r["run_dir"], r["wall_time_s"],
+                                                          gait_s)
+                                                for _, r in df.iterrows()]).median()
+            rows.append({"config": f"{launcher}:{w}", "launcher": launcher, "workers": w,
+                         "trials": res.ran, "failed_attempts": res.failed_attempts,
                          "wall_s": wall, "per_hour": 3600 * res.ran / wall,
-                         "trial_wall_s": trial_wall,
+                         "trial_wall_s": trial_wall, "load": (load0 + os.getloadavg()[0]) / 2,
                          "cm_per_cycle": float(df["cm_per_cycle"].median())})
     from bench.study.trial import default_clock
 
     print(f"study_scaling: {args.trials} trials a configuration, {args.cycles} cycles of "
           f"T = {period:g} s ({gait_s:g} s of gait a trial), clock {default_clock() or 'wall'}; "
           "machine shared: figures are noisy")
-    print(f"{'workers':>7} {'trials':>6} {'failed':>6} {'wall s':>7} {'trials/h':>9} "
-          f"{'trial s (median)':>16} {'cm/cycle':>8}")
+    print(f"{'config':>7} {'trials':>6} {'failed':>6} {'wall s':>7} {'trials/h':>9} "
+          f"{'trial s (median)':>16} {'cm/cycle':>8} {'load':>5}")
     for r in rows:
-        print(f"{r['workers']:>7} {r['trials']:>6} {r['failed_attempts']:>6} {r['wall_s']:>7.1f} "
-              f"{r['per_hour']:>9.0f} {r['trial_wall_s']:>16.2f} {r['cm_per_cycle']:>8.1f}")
-    base = next(r for r in rows if r["workers"] == 1)
+        print(f"{r['config']:>7} {r['trials']:>6} {r['failed_attempts']:>6} {r['wall_s']:>7.1f} "
+              f"{r['per_hour']:>9.0f} {r['trial_wall_s']:>16.2f} {r['cm_per_cycle']:>8.1f} "
+              f"{r['load']:>5.1f}")
     for r in rows:
-        if r["workers"] != 1:
-            print(f"speed-up {r['workers']} workers over 1: "
+        base = next((b for b in rows if b["workers"] == 1 and b["launcher"] == r["launcher"]),
+                    None)
+        if r["workers"] != 1 and base is not None:
+            print(f"speed-up {r['config']} over {base['config']}: "
                   f"{r['per_hour'] / base['per_hour']:.2f} x (target 1.8 x)")
-    one = next(r for r in rows if r["workers"] == 1)
-    overhead = one["trial_wall_s"] - parts["gait (the trial itself)"]
-    print(f"per-trial overhead ({one['workers']} worker): {overhead:.2f} s of a "
-          f"{one['trial_wall_s']:.2f} s trial = {100 * overhead / one['trial_wall_s']:.0f} % "
-          f"(target under 5 %)")
-    print("where it goes (s, medians):")
-    for k, v in parts.items():
-        print(f"  {k:<46} {v:6.2f}")
+    for launcher, p in parts.items():
+        one = next(r for r in rows if r["workers"] == 1 and r["launcher"] == launcher)
+        overhead = one["trial_wall_s"] - p["gait (the trial itself)"]
+        print(f"per-trial overhead ({launcher}, 1 worker): {overhead:.2f} s of a "
+              f"{one['trial_wall_s']:.2f} s trial = {100 * overhead / one['trial_wall_s']:.0f} % "
+              f"(target under 5 %)")
+    if parts:
+        print("where it goes (s, medians): " + "  ".join(f"{k:>8}" for k in parts))
+        for k in next(iter(parts.values())).index:
+            print(f"  {k:<46} " + "  ".join(f"{p[k]:8.2f}" for p in parts.values()))
     return 0
 
 

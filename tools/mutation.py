@@ -9,6 +9,7 @@ the copy so that the mutated module is the one imported (also by test subprocess
     python tools/mutation.py codec                    # one target
     python tools/mutation.py codec --report-only      # re-read a finished session
     python tools/mutation.py servo-model --max 150    # an evenly spaced sample
+    python tools/mutation.py codec --sample 40 --seed 1   # a seeded random sample
     python tools/mutation.py codec --recheck          # the survivors, against today's tests
 
 Needs the ``mutation`` extra (``pip install -e '.[test,mutation]'``). Prints one line per
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import random
 import shutil
 import subprocess
 import sys
@@ -87,9 +89,12 @@ def kept(operator: str) -> bool:
     return family not in KEPT_PAIRS or pair in KEPT_PAIRS[family]
 
 
-def skip_unkept(session: Path, limit: int | None = None) -> None:
+def skip_unkept(session: Path, limit: int | None = None, sample: int | None = None,
+                seed: int = 0) -> tuple[int, int]:
     """Mark the mutants outside ``KEPT_PAIRS`` as skipped (as cr-filter-operators does),
-    and with ``limit`` all but that many, evenly spaced through the module."""
+    and with ``limit`` all but that many, evenly spaced through the module, or with
+    ``sample`` all but a seeded random sample of that many. Returns (kept mutants, of
+    how many the module has)."""
     from cosmic_ray.work_db import WorkDB, use_db
     from cosmic_ray.work_item import WorkerOutcome, WorkResult
 
@@ -98,12 +103,16 @@ def skip_unkept(session: Path, limit: int | None = None) -> None:
         keep = sorted((w for w in items if kept(w.mutations[0].operator_name)),
                       key=lambda w: (w.mutations[0].start_pos, w.mutations[0].operator_name,
                                      w.mutations[0].occurrence))
+        population = len(keep)
         if limit is not None and len(keep) > limit:
             step = len(keep) / limit
             keep = [keep[int(k * step)] for k in range(limit)]
+        if sample is not None and len(keep) > sample:
+            keep = random.Random(seed).sample(keep, sample)
         chosen = {w.job_id for w in keep}
         skip = [w.job_id for w in items if w.job_id not in chosen]
         db.set_multiple_results(skip, WorkResult(worker_outcome=WorkerOutcome.SKIPPED))
+    return len(chosen), population
 
 
 def counts(session: Path) -> tuple[int, int]:
@@ -223,7 +232,8 @@ def recheck(target: str, session: Path, work: Path, timeout: float,
     return still
 
 
-def run(target: str, work: Path, timeout: float, limit: int | None = None) -> Path:
+def run(target: str, work: Path, timeout: float, limit: int | None = None,
+        sample: int | None = None, seed: int = 0) -> Path:
     from rich.progress import Progress
 
     module, tests = TARGETS[target]
@@ -239,7 +249,11 @@ def run(target: str, work: Path, timeout: float, limit: int | None = None) -> Pa
     env = {**os.environ, "PYTHONPATH": str(copy)}
     cr = [sys.executable, "-m", "cosmic_ray.cli"]
     subprocess.run([*cr, "init", str(cfg), str(session)], cwd=copy, env=env, check=True)
-    skip_unkept(session, limit)
+    chosen, population = skip_unkept(session, limit, sample, seed)
+    if chosen < population:
+        print(f"{target}: {chosen} of {population} mutants "
+              + (f"(seeded random sample, seed {seed})" if sample else "(evenly spaced)"),
+              flush=True)
     base = subprocess.run([*cr, "baseline", str(cfg)], cwd=copy, env=env)
     if base.returncode != 0:
         raise SystemExit(f"mutation: error: the unmutated tests fail for {target}")
@@ -267,6 +281,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max", type=int, metavar="N",
                     help="run only N mutants, evenly spaced through the module (a sample, "
                          "for the big modules on a slow machine)")
+    ap.add_argument("--sample", type=int, metavar="N",
+                    help="run a seeded random sample of N mutants (see --seed)")
+    ap.add_argument("--seed", type=int, default=0, help="the sample's seed (default 0)")
     ap.add_argument("--report-only", action="store_true",
                     help="report finished sessions without running")
     ap.add_argument("--recheck", action="store_true",
@@ -289,7 +306,8 @@ def main(argv: list[str] | None = None) -> int:
     survivors = 0
     for target in args.targets:
         session = (args.work / f"{target}.sqlite" if args.report_only or args.recheck
-                   else run(target, args.work.resolve(), args.timeout, args.max))
+                   else run(target, args.work.resolve(), args.timeout, args.max,
+                           args.sample, args.seed))
         if not session.exists():
             print(f"mutation: error: no session for {target} in {args.work}", file=sys.stderr)
             return 2

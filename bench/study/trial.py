@@ -34,6 +34,7 @@ import numpy as np
 
 from firmware_bridge.errors import MerbenchError
 
+from .launch import Child
 from .spec import Condition, StudySpec
 
 D60_M = 0.60
@@ -59,6 +60,7 @@ class Trial:
     clock: str | None = None          # "lockstep" when merbench run offers it
     rt_priority: int | None = None    # None: merbench run's default
     pin: bool = True                  # False: --no-pin (several trials share the CPUs)
+    launcher: str = "fork"            # bench.study.launch: forked from a warm server, or exec
 
     @property
     def key(self) -> tuple[str, int]:
@@ -78,10 +80,10 @@ class Trial:
 
 
 def trials_of(spec: StudySpec, clock: str | None = None, rt_priority: int | None = None,
-              pin: bool = True) -> list[Trial]:
+              pin: bool = True, launcher: str = "fork") -> list[Trial]:
     """Every trial of a study, condition by condition."""
     return [Trial(spec.name, c, k, spec.seed + k, spec.stop, spec.cycles, spec.distance_m,
-                  spec.max_time_s, spec.ahead_m, clock, rt_priority, pin)
+                  spec.max_time_s, spec.ahead_m, clock, rt_priority, pin, launcher)
             for c in spec.conditions for k in range(spec.trials)]
 
 
@@ -212,7 +214,7 @@ def run_argv(trial: Trial, run_dir: Path) -> list[str]:
     return argv
 
 
-_LIVE: set[subprocess.Popen] = set()
+_LIVE: set[Child] = set()
 _LIVE_LOCK = threading.Lock()
 
 
@@ -223,14 +225,12 @@ def interrupt_all(sig: int = signal.SIGINT) -> None:
         procs = list(_LIVE)
     for p in procs:
         if p.poll() is None:
-            try:
-                os.killpg(p.pid, sig)
-            except ProcessLookupError:
-                pass
+            p.signal(sig)
 
 
 def run_trial(trial_d: dict[str, Any], out: str) -> dict[str, Any]:
-    """Run one trial (a ``merbench run`` child process) and return its result.
+    """Run one trial (a ``merbench run`` child process, ``bench.study.launch``) and
+    return its result.
 
     Takes and returns plain dicts so it can run in a pool worker or a Ray task. The
     trial's run directory is made fresh (what an interrupted attempt left is removed).
@@ -249,18 +249,18 @@ def run_trial(trial_d: dict[str, Any], out: str) -> dict[str, Any]:
     t0 = time.monotonic()
     # Own session: a Ctrl-C meant for the study is passed on by the study itself, so
     # every trial stops cleanly and in one place.
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            start_new_session=True, text=True)
+    proc = Child(argv, trial.launcher)
     with _LIVE_LOCK:
         _LIVE.add(proc)
     try:
-        output, _ = proc.communicate()
+        proc.wait()
     except BaseException:
         _stop(proc)
         raise
     finally:
         with _LIVE_LOCK:
             _LIVE.discard(proc)
+        output = proc.output()
     wall = time.monotonic() - t0
     key = list(trial.key)
     try:
@@ -299,18 +299,15 @@ def run_trial_retrying(trial_d: dict[str, Any], out: str, retries: int = 0) -> d
     return r
 
 
-def _stop(proc: subprocess.Popen) -> None:
+def _stop(proc: Child) -> None:
     """SIGINT a trial's run (it then leaves a directory flagged interrupted), SIGKILL
     after a grace period."""
     if proc.poll() is None:
+        proc.signal(signal.SIGINT)
         try:
-            os.killpg(proc.pid, signal.SIGINT)
             proc.wait(timeout=10)
-        except (ProcessLookupError, subprocess.TimeoutExpired):
-            try:
-                os.killpg(proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        except subprocess.TimeoutExpired:
+            proc.signal(signal.SIGKILL)
             proc.wait()
 
 

@@ -415,3 +415,53 @@ def test_a_state_read_twice_in_one_update_is_the_same_and_changes_after_a_step()
     assert bank.state(0) is first            # cached within the update
     bank.step(np.array([math.pi + 0.1]), np.array([1.0]))
     assert bank.state(0).present_position == pytest.approx(math.pi + 0.1)
+
+
+# -- the table's bounds, and the integral term (mutants that survived the tests above) --
+@pytest.mark.parametrize("line, value, ok", [
+    ("gear_ratio = 258.5", "gear_ratio = 0.5", False),            # a reduction: at least 1
+    ("gear_ratio = 258.5", "gear_ratio = 1.0", True),
+    ("supply_voltage = 11.1", "supply_voltage = 0.5", True),      # any positive voltage
+    ("supply_voltage = 11.1", "supply_voltage = 0", False),
+    ("thermal_time_constant = 300.0", "thermal_time_constant = 0.5", True),
+    ("thermal_time_constant = 300.0", "thermal_time_constant = 0", False),
+])
+def test_the_models_tables_bounds_are_the_physical_ones(tmp_path, line, value, ok):
+    text = (load_servo_models.__globals__["_DATA"]).read_text()
+    assert line in text
+    bad = tmp_path / "m.toml"
+    bad.write_text(text.replace(line, value, 1))
+    field = value.split(" =")[0]
+    if ok:
+        load_servo_models(bad)
+    else:
+        with pytest.raises(SpecError, match=field):
+            load_servo_models(bad)
+
+
+def test_the_integral_term_removes_the_p_only_error_and_resets_on_torque_off(tmp_path,
+                                                                            quiet_xc330):
+    """Holding the arm horizontal against gravity with Position I Gain: the P-only error
+    (above) is integrated away (e-manual: the I term removes steady-state error), a new command
+    in the same mode does not reset it, and a torque-off clears what was integrated, so the arm sags again at the next torque-on."""
+    rig = Rig(tmp_path, quiet_xc330, axis="0 1 0")
+    try:
+        gains = ServoGains(position_p=800, position_d=0, position_i=2000)
+        rig.command(**ON, goal_position=math.pi, gains=gains)
+        rig.step(int(round(0.05 / DT)))
+        early = abs(rig.angle())
+        rig.step(int(round(3.0 / DT)))
+        late = abs(rig.angle())
+        assert early > 0.003 and late < 0.25 * early, (early, late)
+        for k in range(50):     # a new command every 10 ms (P gain 800/801) keeps the integral
+            rig.command(**ON, goal_position=math.pi,
+                        gains=dataclasses.replace(gains, position_p=800 + k % 2))
+            rig.step(5)
+        assert abs(rig.angle()) < 0.25 * early
+        rig.command(torque_enabled=False, goal_position=math.pi, gains=gains)
+        rig.step(1)
+        rig.command(**ON, goal_position=math.pi, gains=gains)
+        rig.step(int(round(0.05 / DT)))
+        assert abs(rig.angle()) > 0.5 * early      # nothing integrated is carried over
+    finally:
+        rig.close()
