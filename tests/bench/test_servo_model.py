@@ -268,6 +268,11 @@ def test_torque_off_is_backdrivable_and_slowed_by_gear_friction(tmp_path, models
         frictionless = 0.5 * rig.load / rig.J * t ** 2
         assert fell == pytest.approx(expected, rel=0.1)
         assert fell < 0.9 * frictionless
+        # torque off, the arm far from where it was: no Following Error (a position-mode
+        # fault of a servo that drives, e-manual Moving Status bit 3)
+        rig.step(250)
+        assert abs(rig.angle()) > 0.5
+        assert not rig.state().moving_status & MovingStatus.FOLLOWING_ERROR
     finally:
         rig.close()
     # a Coulomb friction above the load holds the arm where it is
@@ -463,5 +468,45 @@ def test_the_integral_term_removes_the_p_only_error_and_resets_on_torque_off(tmp
         rig.command(**ON, goal_position=math.pi, gains=gains)
         rig.step(int(round(0.05 / DT)))
         assert abs(rig.angle()) > 0.5 * early      # nothing integrated is carried over
+    finally:
+        rig.close()
+
+
+def test_a_time_based_profile_of_0_s_is_a_step(tmp_path, quiet_xc330):
+    # e-manual: Profile Velocity 0 is "infinite" in the time-based profile too: the
+    # trajectory jumps to the goal at once, with no profile in Moving Status
+    rig = Rig(tmp_path, quiet_xc330)
+    try:
+        rig.step(5)
+        goal = rig.state().present_position + 0.5
+        rig.command(**ON, goal_position=goal, time_based_profile=True,
+                    profile_velocity=0.0, profile_acceleration=0.0)
+        rig.step(1)
+        st = rig.state()
+        assert st.position_trajectory == goal
+        assert not st.moving_status & (MovingStatus.PROFILE_ONGOING | (3 << 4))
+    finally:
+        rig.close()
+
+
+def test_a_new_goal_mid_profile_continues_from_the_moving_reference(tmp_path, quiet_xc330):
+    # e-manual (Profile Velocity): a new Goal Position during a profile re-plans from the
+    # current trajectory, so the reference's speed carries on instead of restarting at 0
+    rig = Rig(tmp_path, quiet_xc330)
+    try:
+        rig.step(5)
+        start = rig.state().present_position
+        rig.command(**ON, goal_position=start + 1.0, profile_velocity=2.0,
+                    profile_acceleration=8.0)
+        rig.step(int(round(0.3 / DT)))                 # cruising at 2 rad/s by now
+        before = rig.state()
+        assert before.velocity_trajectory == pytest.approx(2.0, rel=1e-6)
+        rig.command(**ON, goal_position=start + 2.0, profile_velocity=2.0,
+                    profile_acceleration=8.0)
+        rig.step(1)
+        after = rig.state()
+        assert after.velocity_trajectory == pytest.approx(2.0, rel=1e-6)
+        assert after.position_trajectory == pytest.approx(before.position_trajectory + 2.0 * DT,
+                                                          rel=1e-6)
     finally:
         rig.close()
