@@ -20,6 +20,7 @@ def test_pybullet_prints_no_banner_through_bench():
     assert out.returncode == 0 and out.stdout == "only this\n" and out.stderr == ""
 
 
+@pytest.mark.slow  # a real robot inspect with its PNG: pybullet's renderer in a child
 def test_a_command_that_uses_pybullet_prints_only_its_own_output(tmp_path):
     out = merbench("robot", "inspect", "mer_n3_point", "--png", str(tmp_path / "r.png"))
     assert out.returncode == 0, out.stderr

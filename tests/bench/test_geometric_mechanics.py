@@ -129,6 +129,7 @@ def test_a_foot_that_can_stick_does():
     np.testing.assert_allclose(xi[0], [1.0, 0.0, 0.0], atol=1e-7)
 
 
+@pytest.mark.slow  # a 36 x 36 grid of quasi-static force balances, and a stride curve
 def test_the_height_function_integrates_to_the_stride_and_changes_sign_at_a_b_star():
     # Stokes: stride(r2) - stride(r1) is the height function over the annulus between
     # them; and A_b* is where the height function turns negative (the paper's (ii)).
@@ -145,6 +146,7 @@ def test_the_height_function_integrates_to_the_stride_and_changes_sign_at_a_b_st
     assert ring(star - 0.3, star) > 0.01 and ring(star, star + 0.3) < -0.01
 
 
+@pytest.mark.slow  # two full predictions (stride curve, A_b*, A_SC's self-collision search)
 def test_predictions_and_the_self_collision_limit(gm6):
     g = load_robot("mer_n6_cleg").geometry
     cleg = GeometricMechanics(g).predict()

@@ -70,6 +70,9 @@ def test_a_condition_field_is_not_swept_for_it(tmp_path):
     assert sorted(c.a_b for c in s.conditions if c.mode == "siso") == [0.1]
 
 
+# slow (the suite's slowest study test): loading resolves a_b = "best" through the
+# geometric mechanics for every robot of fig4b1 and fig7b3 (one solve each, cached)
+@pytest.mark.slow
 def test_every_shipped_study_loads_or_says_what_it_needs():
     names = study_names()
     assert {"fig2b1", "fig2b2", "fig3c4", "fig4a", "fig4b1", "fig5b", "fig5f", "fig6ef",
