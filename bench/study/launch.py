@@ -25,7 +25,9 @@ LAUNCHERS = ("fork", "exec")
 
 # What a trial's merbench run imports (python -X importtime of one, lockstep and wall):
 # loaded once in the fork server; a module missed here is imported by the trial itself.
-PRELOAD = ["numpy", "numpy.random", "numpy.ma", "importlib.metadata", "bench.cli",
+# Not bench.cli: a study run as ``python -m bench.cli`` has it as its main module, which
+# multiprocessing runs again in each child (runpy warns when it is already imported).
+PRELOAD = ["numpy", "numpy.random", "numpy.ma", "importlib.metadata",
            "bench.commands.run", "bench.run", "bench.run.run", "bench.run.lockstep_clock",
            "bench.world", "bench.terrain.pybullet_loader", "pybullet"]
 
