@@ -383,7 +383,3 @@ class ServoDevice(Device):
         self._last_state = None            # RAM was reset: refresh on next read
         self._power_on_goals()
         self._rebuild_command()
-
-
-def _clamp16(v: int) -> int:
-    return max(-32768, min(32767, v))
