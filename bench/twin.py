@@ -162,16 +162,32 @@ def compare(run_dir: Path, robot, plots: bool = True) -> dict[str, Any]:
         except Exception:
             duty[who] = None
     gaps["duty_factor"] = duty
-    gaps["stride_m"] = {"real": _stride(run_dir / "mocap.csv", periods["real"], robot, real=True),
-                        "sim": _stride(run_dir / f"{PREFIX}truth.csv", periods["sim"], robot)}
+    real_path = _head_path(run_dir / "mocap.csv", real=True)
+    sim_path = _head_path(run_dir / f"{PREFIX}truth.csv")
+    gaps["stride_m"] = {"real": _stride(real_path, periods["real"]),
+                        "sim": _stride(sim_path, periods["sim"])}
+    paths = None
+    if real_path is not None and sim_path is not None and len(sim_path[0]) > 1:
+        # the trajectories side by side: the twin's head where the real head was seen
+        tr, xr = real_path
+        xs = np.column_stack([np.interp(tr, sim_path[0], sim_path[1][:, k], left=np.nan,
+                                        right=np.nan) for k in (0, 1)])
+        d = np.hypot(*(xs - xr).T)
+        ok = ~np.isnan(d)
+        if ok.any():
+            gaps["trajectory_gap_m"] = {"rms": round(float(np.sqrt(np.mean(d[ok] ** 2))), 4),
+                                        "final": round(float(d[ok][-1]), 4),
+                                        "frames": int(ok.sum())}
+            paths = (xr, sim_path[1])
     if plots:
-        sim_vs_real_plot(t, rp, sp, joints, run_dir / "sim_vs_real.png", gaps)
+        sim_vs_real_plot(t, rp, sp, joints, run_dir / "sim_vs_real.png", gaps, paths)
     return gaps
 
 
-def _stride(path: Path, period: float | None, robot, real: bool = False) -> float | None:
-    """Forward distance per gait period, m, from a head path (None without one)."""
-    if period is None or not path.exists():
+def _head_path(path: Path, real: bool = False):
+    """(times (n,) s, head positions (n, 2) m in the world) of a mocap.csv (real: the
+    first rigid body, the head) or a truth.csv; None without one."""
+    if not path.exists():
         return None
     try:
         if real:
@@ -188,7 +204,14 @@ def _stride(path: Path, period: float | None, robot, real: bool = False) -> floa
     except Exception:
         return None
     keep = ~np.isnan(xy).any(axis=1)
-    t, xy = t[keep], xy[keep]
+    return t[keep], xy[keep]
+
+
+def _stride(path, period: float | None) -> float | None:
+    """Distance covered per gait period, m, along a head path (None without one)."""
+    if period is None or path is None:
+        return None
+    t, xy = path
     if len(t) < 2 or t[-1] - t[0] < period:
         return None
     d = float(np.hypot(*(xy[-1] - xy[0])))
@@ -204,8 +227,10 @@ def take_up_axis(path: Path) -> str:
     return "z" if "z up" in first or "z-up" in first else "y"
 
 
-def sim_vs_real_plot(t, real, sim, joints, path: Path, gaps: dict[str, Any]) -> None:
-    """Real and simulated present position of the joints with the largest gaps."""
+def sim_vs_real_plot(t, real, sim, joints, path: Path, gaps: dict[str, Any],
+                     paths: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+    """Real and simulated present position of the joints with the largest gaps, the
+    worst gap over time and, with real mocap, both head paths (``paths``: real, sim)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -213,7 +238,8 @@ def sim_vs_real_plot(t, real, sim, joints, path: Path, gaps: dict[str, Any]) -> 
 
     rms = [gaps["per_servo_rms_rad"].get(j) or 0.0 for j in joints]
     order = sorted(range(len(joints)), key=lambda k: -rms[k])[:4]
-    fig, axes = plt.subplots(len(order) + 1, 1, figsize=(9, 2.2 * (len(order) + 1)), sharex=True)
+    rows = len(order) + 1 + (paths is not None)
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.2 * rows))
     for ax, k in zip(axes, order):
         ax.plot(t, real[:, k], label="real", lw=1.2)
         ax.plot(t, sim[:, k], label="twin (sim)", lw=1.0, ls="--")
@@ -224,10 +250,23 @@ def sim_vs_real_plot(t, real, sim, joints, path: Path, gaps: dict[str, Any]) -> 
     worst = np.full(len(t), np.nan)
     rows = ~np.isnan(err).all(axis=1)
     worst[rows] = np.nanmax(err[rows], axis=1)
-    axes[-1].plot(t, worst, color="k", lw=1)
-    axes[-1].axhline(DIVERGED_RAD, color="r", ls=":", lw=1)
-    axes[-1].set_ylabel("worst joint\ngap (rad)")
-    axes[-1].set_xlabel("time since the tap started (s)")
+    ax = axes[len(order)]
+    ax.plot(t, worst, color="k", lw=1)
+    ax.axhline(DIVERGED_RAD, color="r", ls=":", lw=1)
+    ax.set_ylabel("worst joint\ngap (rad)")
+    ax.set_xlabel("time since the tap started (s)")
+    for a in axes[:len(order) + 1]:
+        a.set_xlim(t[0], t[-1])
+    if paths is not None:
+        ax = axes[-1]
+        ax.plot(*paths[0].T, label="real (mocap)", lw=1.2)
+        ax.plot(*paths[1].T, label="twin (sim)", lw=1.0, ls="--")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.legend(fontsize=7)
+        ax.set_title(f"head paths: RMS gap {gaps['trajectory_gap_m']['rms']:.3f} m",
+                     fontsize=9, loc="left")
     fig.suptitle(f"real vs twin: joint RMS gap {gaps['rms_rad']} rad")
     fig.tight_layout()
     fig.savefig(path, dpi=90)

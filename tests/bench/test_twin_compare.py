@@ -67,3 +67,34 @@ def test_gaps_are_the_known_offsets(tmp_path):
     assert g["duty_factor"]["sim"] == g["duty_factor"]["real"]
     assert (tmp_path / "sim_vs_real.png").stat().st_size > 10_000
     json.dumps(g)                                # plain JSON for summary.json
+
+
+def test_head_paths_side_by_side_with_real_mocap(tmp_path):
+    """With a real mocap.csv in the run (Motive CSV, Y-up), the twin's head path is set
+    beside the real one: a path 1 cm to the side of the twin's is a 1 cm gap."""
+    from bench.mocap.motive_csv import MotiveCsvWriter
+    from bench.run.recorders.truth import columns as truth_columns
+
+    n = len(ROBOT.joint_names())
+    t = np.arange(0, 4, 0.01)
+    q = np.tile(0.3 * np.sin(2 * math.pi * t / 0.5)[:, None], (1, n))
+    write_servos(tmp_path / "servos.csv", t, q)
+    write_servos(tmp_path / "twin_servos.csv", t, q)
+    x = 0.05 * t                                   # 5 cm/s: 2.5 cm a 0.5 s period
+    with open(tmp_path / "twin_truth.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(truth_columns(ROBOT.joint_names()))
+        for k, tk in enumerate(t):
+            w.writerow([f"{tk:.6f}", "", f"{x[k]:.6f}", "0", "0.05", "0", "0", "0", "1",
+                        *(["0"] * n)])
+    tm = np.arange(0, 4, 1 / 120)
+    with MotiveCsvWriter(tmp_path / "mocap.csv", ["m1"], 120.0) as mw:
+        for tk in tm:
+            head = np.array([0.05 * tk, 0.01, 0.05])
+            mw.write_frame(tk, head[None, :], (head, np.array([0, 0, 0, 1.0])))
+    g = compare(tmp_path, ROBOT, plots=True)
+    assert g["trajectory_gap_m"]["rms"] == pytest.approx(0.01, abs=1e-4)
+    assert g["trajectory_gap_m"]["frames"] >= 470
+    assert g["stride_m"]["real"] == pytest.approx(0.025, abs=1e-3)
+    assert g["stride_m"]["sim"] == pytest.approx(g["stride_m"]["real"], abs=1e-3)
+    json.dumps(g)
