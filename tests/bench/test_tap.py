@@ -378,8 +378,8 @@ def np_max_abs(a, b) -> float:
 def test_twin_follows_a_simulated_real_robot(tmp_path):
     """The "real" robot is a simulated one (``merbench serve`` on flat ground, the
     bus on a pty); the twin, driven by the tapped writes, stays near it. The bound is
-    measured on this 2-core machine under the suite's load (joint RMS 0.19 rad at a
-    load average of 15, most of it the "real" world falling behind real time; docs/real-robot.md)."""
+    measured on this 2-core machine (joint RMS 0.059 rad where the "real" world kept
+    real time, 0.19 rad at a load average of 15 where it fell behind; docs/real-robot.md)."""
     cfg = tmp_path / "fast.toml"
     cfg.write_text(FAST)
     link = tmp_path / "ttyREAL"
