@@ -129,17 +129,25 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="sim s per clock (default 60)")
     ap.add_argument("--clocks", default="lockstep,wall,scaled:0.5,scaled:2")
     ap.add_argument("--no-floor", action="store_true", help="skip the machine's floor")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="runs of each clock; the rows are each clock's median-speed run")
     args = ap.parse_args()
     clocks = args.clocks.split(",")
 
     print(f"bare world stepping ({ROBOT} on {TERRAIN}, 10 s of sim) ...", flush=True)
     bare, bare_sched = bare_stepping(10.0)
     handoff, handoff_normal = handoff_round_trip(), handoff_round_trip(fifo=False)
-    res = {}
+    res, speeds = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
-        for c in clocks:
-            print(f"{c}: {args.duration:g} s of sim ...", flush=True)
-            res[c] = run(c, args.duration, Path(tmp) / c.replace(":", "_"))
+        for r in range(args.repeat):
+            for c in clocks:
+                print(f"{c}: {args.duration:g} s of sim (run {r + 1} of {args.repeat}) ...",
+                      flush=True)
+                s = run(c, args.duration, Path(tmp) / f"{c.replace(':', '_')}-{r}")
+                speeds.setdefault(c, []).append((s["sim_time_s"] / s["wall_time_s"], r, s))
+    for c, runs in speeds.items():          # the median-speed run of each clock
+        runs.sort(key=lambda x: x[0])
+        res[c] = runs[(len(runs) - 1) // 2][2]
     floor = None
     paced = [c for c in clocks if c != "lockstep"]
     if paced and not args.no_floor:
@@ -171,11 +179,27 @@ def main() -> int:
               f"{'' if hz is None else f'{hz:.2f}':>10} {err:>9} {100 * s['distance_m']:>7.1f}cm "
               f"{cpu['bench_fraction']:>9.2f} {cpu['bus_fraction'] or 0:>5.2f} "
               f"{'' if fw is None else f'{fw:.2f}':>8} {s['exit']:>4}")
+    if args.repeat > 1:
+        print("speeds of every run (sim s / wall s): " + "; ".join(
+            f"{c} {', '.join(f'{v:.2f}' for v, _, _ in runs)}" for c, runs in speeds.items()))
+    for c, s in res.items():
+        if "kept_pace" in s:
+            print(f"{c}: kept pace {s['kept_pace']}, achieved {s['achieved_scale']:g} x wall, "
+                  f"firmware's clock {s['firmware_ahead_s']:.2f} s ahead of sim at the end, "
+                  f"{s['resyncs']} resyncs, {s['lost_time_s']} s of wall given up")
     if "lockstep" in res:
         s = res["lockstep"]
         speed = s["sim_time_s"] / s["wall_time_s"]
         print(f"\nlockstep: {speed:.2f} x real time (target >= 2.5), {speed / bare:.2f} of bare "
               f"stepping (target >= 0.5); shim: {s.get('shim', {})}")
+        # world and firmware take turns: their CPU per sim s bounds the speed an idle
+        # machine would give (hand-offs aside), whatever the load today
+        sim = max(s["sim_time_s"], 1e-9)
+        world, fw = s["cpu"]["bench_s"] / sim, (s["cpu"]["firmware_s"] or 0) / sim
+        print(f"lockstep serial CPU per sim s: world {world:.2f} s + firmware {fw:.2f} s = "
+              f"{world + fw:.2f} s, so at most {1 / (world + fw):.2f} x real time on an idle "
+              f"machine ({1 / (world + fw) / bare:.2f} of bare stepping); bare stepping "
+              f"alone is {1 / bare:.2f} s a sim s")
         per_s = s.get("firmware_instants", 0) / max(s["sim_time_s"], 1e-9)
         print(f"lockstep hand-off (firmware blocks, bench wakes it): {handoff * 1e6:.0f} us of "
               f"wall at SCHED_FIFO when permitted ({handoff_normal * 1e6:.0f} us at normal "
