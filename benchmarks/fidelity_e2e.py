@@ -9,6 +9,7 @@ starts ``ease_s`` = 1 s later; read from ``servos.csv``) to the stop, over the p
 elapsed, from ``truth.csv``.
 
     .venv/bin/python benchmarks/fidelity_e2e.py --seeds 3 --out runs/fidelity_e2e
+    .venv/bin/python benchmarks/fidelity_e2e.py p6_flat_open p6_flat_ab_pi3
 
 A row of 3 seeds takes about a minute of wall time on an idle machine.
 """
@@ -34,6 +35,9 @@ ROWS = {  # name: merbench run arguments
     "p6_rg032_ap0": "--terrain rg032 --mode open",
     "p6_rg032_ap2pi9": "--terrain rg032 --mode open --ap",
     "p6_rg017_siso": "--terrain rg017 --mode siso",
+    # flat-ground geometry: a wider body wave, inside and beyond A_SC (1.096 rad)
+    "p6_flat_ab_pi3": "--terrain flat --mode open --ab pi/3",
+    "p6_flat_ab_5pi12": "--terrain flat --mode open --ab 5*pi/12",
 }
 EASE_S = 1.0
 PERIOD_S = 2.0
@@ -81,6 +85,9 @@ def main(argv: list[str] | None = None) -> int:
         fw = "--cycles 3"
         if extra.endswith("--ap"):
             extra, fw = extra[: -len(" --ap")], "--cycles 3 --ap 2*pi/9"
+        if " --ab " in extra:   # a firmware option, not the bench's
+            extra, ab = extra.split(" --ab ")
+            fw = f"--cycles 3 --ab {ab}"
         words = shlex.split(extra)
         robot = load_robot(words[words.index("--robot") + 1] if "--robot" in words else "mer_n6_point")
         vals = []
