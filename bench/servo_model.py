@@ -309,6 +309,11 @@ class ServoBank:
         self._hw = np.zeros(n, np.int64)
         self._latched = np.zeros(n, bool)
         self._count = 0
+        # faults (bench.faults): torque cap kept, encoder offset (rad), supply / nominal
+        self._strength = np.ones(n)
+        self._encoder = z()
+        self._supply = np.ones(n)
+        self._volt0 = self._volt.copy()
         for i in range(n):
             self.set_command(i, ServoCommand())
 
@@ -338,18 +343,21 @@ class ServoBank:
         self._mode[i] = mode
         self._on[i] = on
         new_sign = -1.0 if cmd.reverse else 1.0
-        if new_sign != self._sign[i] or cmd.homing_offset != self._homing[i]:
+        homing = cmd.homing_offset + self._encoder[i]   # an encoder offset shifts it alike
+        if new_sign != self._sign[i] or homing != self._homing[i]:
             # re-express the present position in the new coordinate
             shaft = math.pi + self._sign[i] * (self._p[i] - self._homing[i] - math.pi)
-            self._p[i] = math.pi + new_sign * (shaft - math.pi) + cmd.homing_offset
+            self._p[i] = math.pi + new_sign * (shaft - math.pi) + homing
             self._v[i] *= new_sign * self._sign[i]
         self._sign[i] = new_sign
-        self._homing[i] = cmd.homing_offset
-        self._offset[i] = math.pi * (1.0 - new_sign) + cmd.homing_offset
+        self._homing[i] = homing
+        self._offset[i] = math.pi * (1.0 - new_sign) + homing
         self._moving_thr[i] = cmd.moving_threshold
         self._shutdown[i] = int(cmd.shutdown)
 
-        K, Tc, b, wi, kt = self._K[i], self._Tc[i], self._b[i], self._wi[i], self._kt[i]
+        # the motor's ideal speed goes with its supply voltage (a sag slows and weakens it)
+        K, Tc, b, wi, kt = (self._K[i], self._Tc[i], self._b[i], self._wi[i] * self._supply[i],
+                            self._kt[i])
         tc, bv = self._tc[i], self._bv[i]
         u_cap = min(cmd.pwm_limit, 1.0)
         if mode != _MODE_PWM:
@@ -396,7 +404,8 @@ class ServoBank:
         self._sA[i], self._A0c[i] = sA * k, A0c * k
         self._A1[i] = (sA * kw + A1c) * k
         self._A1bv[i] = self._A1[i] + bv
-        self._B0[i], self._B1[i], self._C0[i] = b * wi * u_cap * k, b * k, C0 * k
+        cut = k * self._strength[i]      # a weakened joint: its torque caps cut
+        self._B0[i], self._B1[i], self._C0[i] = b * wi * u_cap * cut, b * k, C0 * cut
         self._nB0[i], self._nC0[i] = -self._B0[i], -self._C0[i]
         self._cap[i] = min(self._B0[i], self._C0[i])
         self._ncap[i] = -self._cap[i]
@@ -591,6 +600,31 @@ class ServoBank:
             for i in np.flatnonzero(trip):   # rare: rebuild that servo's arrays torque-off
                 self._latched[i] = True
                 self.set_command(int(i), self._commands[i])
+
+    # -- faults (bench.faults) ---------------------------------------------------------
+    def inject_error(self, i: int, bits: int) -> None:
+        """Servo ``i`` detects Hardware Error ``bits``: set in its status until a reboot;
+        a bit in its Shutdown switches torque off, latched (e-manual, Shutdown(63))."""
+        self._hw[i] |= int(bits)
+        if self._hw[i] & self._shutdown[i] and not self._latched[i]:
+            self._latched[i] = True
+            self.set_command(i, self._commands[i])
+        self._snap = None
+
+    def set_fault_state(self, i: int, strength: float | None = None,
+                        encoder_offset: float | None = None,
+                        supply: float | None = None) -> None:
+        """Servo ``i``'s faulted hardware: the fraction of its torque caps left
+        (``strength``, 1 healthy, 0 stalled), an encoder offset (rad, added to what it
+        measures and controls on), its supply voltage over the nominal (``supply``)."""
+        if strength is not None:
+            self._strength[i] = strength
+        if encoder_offset is not None:
+            self._encoder[i] = encoder_offset
+        if supply is not None:
+            self._supply[i] = supply
+            self._volt[i] = self._volt0[i] * supply
+        self.set_command(i, self._commands[i])
 
     # -- measured values --------------------------------------------------------------
     @property

@@ -25,6 +25,7 @@ from __future__ import annotations
 import select
 import threading
 import time
+from dataclasses import replace
 from typing import Any, Callable, Protocol
 
 from .capture import BusEvent, CaptureWriter, Direction
@@ -85,6 +86,7 @@ class Bus:
         self._last_tick = -float("inf")
         self.wake_lead = wake_lead
         self.latency = ReplyLatency()   # how late each request's replies went out
+        self.faults = None              # a ``bus_faults.BusFaults`` when faults are scripted
 
     @property
     def timing(self) -> str:
@@ -120,7 +122,14 @@ class Bus:
             line_baud = self.transport.baud
             self.scheduler.baud = line_baud or self._device_baud
             request_end = self.scheduler.received(len(data), now)
-            replies = self.engine.feed(data, line_baud=None if self.ignore_baud else line_baud)
+            faults = self.faults
+            if faults is not None and faults.active:
+                data = faults.to_servos(data)
+            replies = (self.engine.feed(data, line_baud=None if self.ignore_baud else line_baud)
+                       if data else [])
+            if replies and faults is not None and faults.active:
+                replies = [replace(r, data=d) for r in replies if (d := faults.to_host(r.data))]
+                request_end += faults.reply_delay()
             if replies:
                 self.replies += len(replies)
                 self.scheduler.schedule(replies, request_end)
@@ -137,6 +146,8 @@ class Bus:
 
     def _write_due(self, now: float) -> None:
         out = self.scheduler.pop_due(now)
+        if out and self.faults is not None and self.faults.active:
+            out += self.faults.noise()      # a noisy line: garbage after what was sent
         if out:
             self.transport.write(out)
             self.bytes_out += len(out)

@@ -11,7 +11,8 @@ step and a request never delays one (docs/realtime.md). The child runs
    "hub": ID, "capture": PATH or null, "capture_started": MONOTONIC_S}}``: slot k of the
    seam is the servo with ID ``slots[k]``. Once it has mapped the seam it prints
    ``{"serving": true}`` (the parent then unlinks the file: nothing is left behind,
-   even after a kill -9).
+   even after a kill -9). While serving it also reads ``{"fault": {"n": N, "kind": ...}}``
+   and ``{"fault_end": N}``: scripted faults (``bus_faults``), whose counts its stats give.
 3. It serves until stdin closes or reads ``{"stop": true}`` (SIGINT is ignored: on
    Ctrl-C the parent still needs the bus while the firmware shuts down; SIGTERM ends
    it too), then prints ``{"stats": {...}}`` (counters, CPU, and ``reply_lateness_ms``,
@@ -99,6 +100,15 @@ def _read_line(fd: int, buf: bytearray) -> str | None:
     return None
 
 
+def _next_line(buf: bytearray) -> str | None:
+    """The next complete line already in ``buf``, or None."""
+    if b"\n" not in buf:
+        return None
+    line, _, rest = bytes(buf).partition(b"\n")
+    buf[:] = rest
+    return line.decode() or " "
+
+
 def child_main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m firmware_bridge.bus_process")
     ap.add_argument("--robot", required=True, help="robot spec name or path (its bus)")
@@ -174,6 +184,9 @@ def child_main(argv: list[str] | None = None) -> int:
     bus = Bus(transport, engine, timing=args.timing, baud=spec.baud,
               ignore_baud=args.ignore_baud, capture=capture)
     bus.tick_interval = IDLE_S
+    from .bus_faults import BusFaults
+
+    faults = bus.faults = BusFaults(devices, engine.engine, spec.baud, serve.get("fault_seed", 0))
     set_timer_slack()
     versions = [-1] * len(slots)
     expired = [False] * len(slots)
@@ -203,8 +216,15 @@ def child_main(argv: list[str] | None = None) -> int:
                     _say({"event": late_reply_event(seam.clock(), lateness, late[0])})
         if 0 in ready:
             line = _read_line(0, buf)
-            if line is not None and (not line.strip() or json.loads(line).get("stop")):
-                return False
+            while line is not None:
+                msg = json.loads(line) if line.strip() else {"stop": True}
+                if msg.get("stop"):
+                    return False
+                if "fault" in msg:
+                    faults.apply(msg["fault"]["n"], msg["fault"])
+                elif "fault_end" in msg:
+                    faults.end(msg["fault_end"])
+                line = _next_line(buf)
         return True
 
     try:
@@ -220,7 +240,8 @@ def child_main(argv: list[str] | None = None) -> int:
     me = resource.getrusage(resource.RUSAGE_SELF)
     _say({"stats": {"requests": bus.requests, "replies": engine.replies,
                     "errors": engine.errors, "cpu_s": round(me.ru_utime + me.ru_stime, 3),
-                    "reply_lateness_ms": bus.latency.summary()}})
+                    "reply_lateness_ms": bus.latency.summary(),
+                    "faults": dict(faults.counts)}})
     return 0
 
 
@@ -271,12 +292,14 @@ class BusProcess:
         return json.loads(line) if line.strip() else None
 
     def serve(self, seam_path: str | os.PathLike, slots: list[int], hub: int | None,
-              capture: str | os.PathLike | None, capture_started: float) -> None:
-        """Start serving: seam slot k is the servo ``slots[k]``."""
+              capture: str | os.PathLike | None, capture_started: float,
+              fault_seed: int = 0) -> None:
+        """Start serving: seam slot k is the servo ``slots[k]`` (``fault_seed``: the
+        random choices of scripted faults, ``bus_faults``)."""
         self.proc.stdin.write(json.dumps({"serve": {
             "seam": str(seam_path), "slots": list(slots), "hub": hub,
             "capture": None if capture is None else str(capture),
-            "capture_started": capture_started}}) + "\n")
+            "capture_started": capture_started, "fault_seed": fault_seed}}) + "\n")
         self.proc.stdin.flush()
         msg = self._message(30.0)
         if not msg or not msg.get("serving"):
@@ -306,6 +329,20 @@ class BusProcess:
             (out.append(msg["event"]) if "event" in msg else keep.append(line))
         self._lines = keep
         return out
+
+    def apply_fault(self, n: int, fault: dict[str, Any]) -> None:
+        """Start bus fault ``n`` in the child (``bus_faults``); it acts once read."""
+        self._tell({"fault": {**fault, "n": n}})
+
+    def end_fault(self, n: int) -> None:
+        self._tell({"fault_end": n})
+
+    def _tell(self, msg: dict[str, Any]) -> None:
+        try:
+            self.proc.stdin.write(json.dumps(msg) + "\n")
+            self.proc.stdin.flush()
+        except (BrokenPipeError, ValueError):   # the bus is gone: the run sees it die
+            pass
 
     def pin(self, cpus: set[int]) -> None:
         """Keep the bus process on these CPUs (``sched_setaffinity``)."""

@@ -67,6 +67,18 @@ class BusEngine:
         self.packets = 0
         self._routes: dict[int | None, tuple] = {}
         self._route_key = b""
+        self._silent: frozenset = frozenset()     # faults: devices that hear nothing
+        self._bauds: dict[Device, int] = {}       # faults: devices stuck at another baud
+        self._line_baud = 0                       # the line's baud when the caller has none
+
+    def set_faults(self, silent=(), bauds=None, line_baud: int = 0) -> None:
+        """Faults (``bus_faults``): ``silent`` devices hear nothing (dead, unplugged);
+        ``bauds`` maps a device to the only baud it hears, compared with the line's
+        (``line_baud`` when ``feed`` is given none)."""
+        self._silent = frozenset(silent)
+        self._bauds = dict(bauds or {})
+        self._line_baud = line_baud
+        self._routes.clear()
 
     @property
     def devices(self) -> dict[int, Device]:
@@ -119,6 +131,10 @@ class BusEngine:
         route = self._routes.get(line_baud)
         if route is None:
             hearing = [d for d in self._devices if line_baud is None or d.baud == line_baud]
+            if self._silent or self._bauds:
+                line = line_baud if line_baud is not None else self._line_baud
+                hearing = [d for d in self._devices if d not in self._silent and (
+                    self._bauds[d] == line if d in self._bauds else d in hearing)]
             by_secondary: dict[int, list[Device]] = {}
             for d in hearing:
                 if d.secondary_id is not None:

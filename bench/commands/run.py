@@ -63,6 +63,9 @@ def _add_world_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--watchdog", type=float, default=None, metavar="S",
                    help="with --clock lockstep: stop the run when a firmware thread runs this "
                         "many seconds of wall time without blocking (default 10)")
+    p.add_argument("--faults", metavar="FAULTS.toml", default=None,
+                   help="apply this fault script: dead servos, bus errors, stuck sensors, lost "
+                        "mocap, each at a time, distance, cycle or at random (docs/faults.md)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -112,7 +115,8 @@ def _config(args, **kw):
         rt_priority=args.rt_priority, pin_cpus=not args.no_pin, mocap_rate=args.mocap_rate, mocap_noise_px=args.mocap_noise,
         mocap_image_rate=args.mocap_image_rate, mavlink=args.mavlink,
         mavlink_odometry=args.mavlink_odometry, clock=args.clock,
-        cpu_scale=args.cpu_scale, watchdog_s=args.watchdog, **kw)
+        cpu_scale=args.cpu_scale, watchdog_s=args.watchdog,
+        faults=Path(args.faults) if args.faults else None, **kw)
 
 
 def _print_summary(res) -> None:
@@ -161,6 +165,11 @@ def _print_summary(res) -> None:
         lines.append(f"machine         the host stopped this VM {mach['steal_ms']:.0f} ms in all "
                      f"(steal time; worst {mach['worst_stall_ms']:.0f} ms in 0.5 s): nothing ran "
                      f"then, the bus neither; events.jsonl 'machine_stall'")
+    fl = s.get("faults")
+    if fl:
+        kinds = sorted({a["fault"] for a in fl["applied"]})
+        lines.append(f"faults          {len(fl['applied'])} applied ({', '.join(kinds) or 'none'}); "
+                     "events.jsonl 'fault' and 'fault_end'")
     lines.append(f"outcome         {s['outcome']} (exit {s['exit_code']}): {s['outcome_why']}")
     if s.get("fell_behind_realtime"):
         lines.append("WARNING: the bench fell behind real time; see events.jsonl (overrun)")

@@ -40,6 +40,9 @@ def register(subparsers) -> None:
     p.add_argument("--retries", type=int, default=2, metavar="N",
                    help="attempts after a trial's run failed at the bench (firmware crash, bus "
                         "error; each attempt is logged in failures.jsonl; default 2)")
+    p.add_argument("--firmware", metavar="CMD", default=None,
+                   help="run this firmware instead of the reference one ({port} is the "
+                        "bench's port), e.g. to grade it with: merbench study faults")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_study)
 
@@ -118,7 +121,8 @@ def _one(spec, out: Path, args) -> int:
     if not args.report_only:
         res = run_study(spec, out, workers=args.workers, backend=args.backend,
                         address=args.address, progress=not args.quiet,
-                        rt_priority=args.rt_priority, retries=args.retries)
+                        rt_priority=args.rt_priority, retries=args.retries,
+                        firmware=args.firmware)
         print(f"study {spec.name}: {res.ran} trials run, {res.skipped} already in the table, "
               f"{len(res.failed)} failed ({res.failed_attempts} failed attempts), "
               f"{res.wall_s:.0f} s -> {out / 'trials.csv'}")
@@ -128,6 +132,11 @@ def _one(spec, out: Path, args) -> int:
     elif not (out / "trials.csv").exists():
         raise MerbenchError(f"{out / 'trials.csv'}: no table to report on (run the study first)")
     report = write_report(spec, out)
+    if any(c.fault is not None for c in spec.conditions):
+        from ..study.robustness import write_robustness
+
+        for line in write_robustness(spec, out):
+            print(line)
     print(f"report          {report}")
     if not args.report_only and res.failed:
         return 1

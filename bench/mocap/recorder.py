@@ -135,6 +135,7 @@ class MocapRecorder:
                                              also_to=tuple(mavlink.also_to))
         self.tlog = tlog
         self.last: MocapFrame | None = None
+        self.faults = None     # a bench.faults MocapFaults while a fault script runs
         # Whether the head is inside the rig's view (framed by two or more cameras,
         # occlusion aside): a run that walks out of it is told so, not left to guess
         # from a falling visibility.
@@ -148,6 +149,8 @@ class MocapRecorder:
         pos, quat = self.world.link_poses()
         truth = self.markers.world_positions(pos, quat)
         frame = self.fast.capture(truth, sim_time)
+        if self.faults is not None:             # scripted faults (bench.faults)
+            frame = self.faults.frame(frame, self.markers)
         self.csv.write_frame(sim_time, frame.positions, frame.rigid_body)
         body_truth = None
         if len(self.markers.rigid_body):
@@ -155,7 +158,7 @@ class MocapRecorder:
         self.stats.add(frame.positions, truth, frame.rigid_body, body_truth)
         self._watch_view(sim_time, body_truth if body_truth is not None
                          else np.nanmean(truth, axis=0))
-        if self.stream is not None:
+        if self.stream is not None and not (self.faults is not None and self.faults.stream_lost):
             rb = frame.rigid_body
             self.stream.update(sim_time, *(rb if rb is not None else (None, None)))
             self.stream.poll()

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from firmware_bridge.bus import Bus
+from firmware_bridge.bus_faults import BusFaults
 from firmware_bridge.bus_process import IDLE_S, LATE_EVENTS, CountingEngine, late_reply_event
 from firmware_bridge.capture import CaptureWriter
 from firmware_bridge.commands import device_models
@@ -50,11 +51,12 @@ class InWorldBus:
         self.baud: int = spec.baud
         self.bus: Bus | None = None
         self.pending_events: list[dict[str, Any]] = []
+        self.faults: BusFaults | None = None
         self._late = 0
         self._final: dict[str, Any] | None = None
 
     def serve(self, world: Any, hub_id: int | None, capture: str | Path | None,
-              capture_started: float, repeatable: bool = False) -> None:
+              capture_started: float, repeatable: bool = False, fault_seed: int = 0) -> None:
         """Bind the devices to ``world`` (their time is its sim time) and get ready to serve."""
         self._world = world
         devices = build_devices(self.spec, clock=world.clock)
@@ -75,6 +77,8 @@ class InWorldBus:
         self.bus = Bus(self.transport, self.engine, timing=self.timing, baud=self.spec.baud,
                        ignore_baud=self.ignore_baud, capture=writer, clock=self._clock)
         self.bus.tick_interval = IDLE_S
+        self.faults = self.bus.faults = BusFaults(devices, self.engine.engine, self.spec.baud,
+                                                  fault_seed)
 
     # -- what the clock serves --------------------------------------------------------
     def fileno(self) -> int:
@@ -85,6 +89,13 @@ class InWorldBus:
 
     def service(self, now: float) -> None:
         self.bus.service(now)
+
+    # -- scripted faults (firmware_bridge.bus_faults) --------------------------------------
+    def apply_fault(self, n: int, fault: dict[str, Any]) -> None:
+        self.faults.apply(n, fault)
+
+    def end_fault(self, n: int) -> None:
+        self.faults.end(n)
 
     # -- what the rig watches -----------------------------------------------------------
     def alive(self) -> bool:
@@ -122,7 +133,8 @@ class InWorldBus:
                 while self.bus.next_deadline() is not None and time.monotonic() < end:
                     self.bus.service(self._clock())
                 self.pending_events = self.events()
-                final = {**self.counts(), "reply_lateness_ms": self.bus.latency.summary()}
+                final = {**self.counts(), "reply_lateness_ms": self.bus.latency.summary(),
+                         "faults": dict(self.faults.counts)}
                 self.bus.close()
                 self.bus = None
             else:                                 # never served

@@ -56,11 +56,16 @@ class RunConfig:
     clock: str = "wall"                # bench.run.clock: what paces the run
     cpu_scale: float = 0.0             # lockstep: charge the firmware's CPU time x this
     watchdog_s: float | None = None    # lockstep: wall s a firmware thread may not block
+    faults: Path | None = None         # a fault script (bench.faults, docs/faults.md)
 
     def check(self) -> None:
         """Fail on bad input in one line (``MerbenchError``) before anything is built."""
         if self.wait_for_firmware and self.firmware:
             firmware_argv(self.firmware, "PORT")
+        if self.faults is not None:
+            from ..faults import load_faults
+
+            load_faults(self.faults)
         if self.mocap_image_rate:
             from ..mocap.live_image import check_rate
 

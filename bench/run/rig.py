@@ -124,7 +124,7 @@ class Rig:
 
     # -- assembly -------------------------------------------------------------------
     def serve(self, capture: str | Path | None, capture_started: float | None = None,
-              repeatable: bool = False) -> None:
+              repeatable: bool = False, fault_seed: int = 0) -> None:
         """Bind the clock, then let the bus serve the world (``capture``: where the bus
         traffic goes, or None; ``repeatable``: leave out of it what differs between two
         identical runs, the wall-clock start and the pty's device name)."""
@@ -132,13 +132,14 @@ class Rig:
         self.clock.bind(w, self.bus)
         started = time.monotonic() if capture_started is None else capture_started
         if self.clock.bus_in_world:
-            self.bus.serve(w, self.robot.hub_id, capture, started, repeatable=repeatable)
+            self.bus.serve(w, self.robot.hub_id, capture, started, repeatable=repeatable,
+                           fault_seed=fault_seed)
             return
         # The bus (its own process) meets the world in the seam: slot k is joint k.
         self.seam = SharedSeam.create(len(w.joint_names))
         w.attach_seam(self.seam)
         self.bus.serve(self.seam.path, list(w.servo_ids), self.robot.hub_id, capture,
-                       capture_started=started)
+                       capture_started=started, fault_seed=fault_seed)
         self.seam.unlink()
 
     def start_firmware(self, command: str, log_path: str | Path,

@@ -98,6 +98,12 @@ class Run:
             rt_priority=cfg.rt_priority + 1 if cfg.rt_priority else 0,
             physics=physics_settings(cfg.physics_rate, cfg.friction))
         try:
+            self.fault_script = None
+            if cfg.faults is not None:   # its targets checked on this robot, nothing written yet
+                from ..faults import check_against, load_faults
+
+                self.fault_script = check_against(load_faults(cfg.faults), rig.robot,
+                                                  tuple(m.name for m in rig.robot.markers))
             w = rig.world
             self.rd = RunDirectory(cfg.runs_root, label=cfg.label or f"{rig.robot.name}-{rig.field.name}",
                                    path=cfg.run_dir)
@@ -126,10 +132,30 @@ class Run:
                 self.clock.count_datagrams(lambda: stream.sent)
             wall = self.clock.wall_in_logs   # no wall fields in a lockstep run's capture
             rig.serve(self.rd.file("bus_capture.jsonl"),
-                      capture_started=time.monotonic() if wall else 0.0, repeatable=not wall)
+                      capture_started=time.monotonic() if wall else 0.0, repeatable=not wall,
+                      fault_seed=self._fault_seed())
         except BaseException:
             rig.close()
             raise
+
+    def _fault_seed(self) -> int:
+        s = self.fault_script
+        return self.cfg.seed if s is None or s.seed is None else s.seed
+
+    def _start_faults(self) -> None:
+        """The fault script's timeline, polled with the device events."""
+        self.faults = None
+        if self.fault_script is None:
+            return
+        from ..faults import FaultTimeline
+
+        rig = self.rig
+        models = {s.id: s.model for s in rig.robot.servos}
+        self.faults = FaultTimeline(
+            self.fault_script, self._fault_seed(), rig.world, rig.bus, self.rd.events.emit,
+            self._distance, mocap=self.mocap.fast if self.mocap is not None else None,
+            models=tuple(models[i] for i in rig.world.servo_ids))
+        self.devices.also(self.faults.poll)
 
     def _write_meta(self) -> None:
         cfg, rig = self.cfg, self.rig
@@ -175,6 +201,7 @@ class Run:
                                else None)
         self.devices = DeviceEvents(rig.world, rig.watchdog_expired, self.rd.events.emit)
         self.devices.also(self._bus_events)
+        self._start_faults()
         self._wall0 = time.monotonic()
         self._blas = None
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -332,6 +359,8 @@ class Run:
             print(file=sys.stderr)
         bus_final = rig.stop_bus()
         self._bus_events()
+        if getattr(self, "faults", None) is not None:
+            self.faults.close()
         counts = rig.bus_counts()
         scheduler = self.scheduler
         self._restore_scheduling()
@@ -361,6 +390,11 @@ class Run:
             parts["mocap"] = self.mocap.close()
         if self.live_image is not None:
             parts["mocap_image"] = self.live_image.close()
+        if getattr(self, "faults", None) is not None:
+            parts["faults"] = self.faults.summary(bus_final.get("faults"))
+        # left powered with no control loop? (the firmware has stopped by now)
+        parts["torque_on_at_end"] = [sid for sid, j in zip(w.servo_ids, w.joint_names)
+                                     if w.servo_state(j).torque_enabled]
         totals = {k: bus_final[k] for k in ("requests", "replies", "errors") if k in bus_final} \
             or counts
         s = RunSummary(

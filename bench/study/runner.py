@@ -54,7 +54,7 @@ def default_workers() -> int:
 def run_study(spec: StudySpec, out: Path, workers: int | None = None, backend: str = "local",
               address: str | None = None, progress: bool = True,
               clock: str | None = "auto", rt_priority: int | None = None,
-              retries: int = 2) -> StudyRun:
+              retries: int = 2, firmware: str | None = None) -> StudyRun:
     """Run the trials of ``spec`` missing from ``out/trials.csv``.
 
     Args:
@@ -65,6 +65,7 @@ def run_study(spec: StudySpec, out: Path, workers: int | None = None, backend: s
             a local instance.
         clock: "auto" uses ``--clock lockstep`` when ``merbench run`` offers it.
         retries: attempts after a trial's run failed (``run_trial_retrying``).
+        firmware: a firmware command (``{port}`` in it) instead of the reference one.
         rt_priority: passed to every trial's ``merbench run --rt-priority`` (None: its
             default). With more than one trial at once, trials run with ``--no-pin``:
             each would otherwise pin its world to the same CPU.
@@ -82,7 +83,7 @@ def run_study(spec: StudySpec, out: Path, workers: int | None = None, backend: s
     cycles = AppendTable(out / "cycles.csv", CYCLE_COLUMNS)
     done = done_keys(table)
     cycles.keep_only(done)   # cycles of a trial whose row a crash cut off: it runs again
-    todo = [t for t in trials_of(spec, clock, rt_priority, pin) if t.key not in done]
+    todo = [t for t in trials_of(spec, clock, rt_priority, pin, firmware) if t.key not in done]
     for t in todo:  # a start that cannot be placed fails now, not in a worker
         try:
             trial_mod.start_pose(t)

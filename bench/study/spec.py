@@ -36,7 +36,9 @@ STOPS = ("cycles", "distance")
 FIGURE_KINDS = ("errorbar", "cdf", "profile", "bars")
 RESULT_KINDS = ("argmax", "saturation", "min_spread", "beats", "spread")
 # condition fields a figure or result may group or sweep by
-CONDITION_FIELDS = ("robot", "terrain", "mode", "a_b", "a_p", "a_leg", "s_n", "period")
+CONDITION_FIELDS = ("robot", "terrain", "mode", "a_b", "a_p", "a_leg", "s_n", "period",
+                    "fault", "firmware_args")
+NO_FAULT = "none"    # the fault condition of a clean baseline
 ANGLE_FIELDS = ("a_b", "a_p", "a_leg")
 # a_b = "best": the paper's feasible optimum min(A_SC, A_b*) from geometric mechanics
 BEST = "best"
@@ -87,6 +89,8 @@ class Condition:
     a_leg: float | None = None
     s_n: float | None = None
     period: float | None = None
+    fault: str | None = None            # a fault script of studies/faults/ ("none": clean)
+    firmware_args: str | None = None    # more arguments for the reference firmware
 
     @property
     def key(self) -> str:
@@ -97,6 +101,10 @@ class Condition:
             v = getattr(self, f)
             if v is not None:
                 parts.append(f"{f}={v:.4f}")
+        if self.fault is not None:
+            parts.append(f"fault={self.fault}")
+        if self.firmware_args:
+            parts.append(f"fw={self.firmware_args}")
         return "/".join(parts)
 
     @property
@@ -164,6 +172,15 @@ def _condition_value(r: SpecReader, key: str, v: Any, where: str) -> Any:
     if key in ("robot", "terrain"):
         if not isinstance(v, str) or not v:
             raise SpecError(f"{r.source}: {where}: must be a name, got {v!r}")
+        return v
+    if key == "fault":
+        if v != NO_FAULT and v not in fault_suite():
+            raise SpecError(f"{r.source}: {where}: must be {NO_FAULT!r} or a fault script of "
+                            f"studies/faults/ ({', '.join(fault_suite())}); got {v!r}")
+        return v
+    if key == "firmware_args":
+        if not isinstance(v, str):
+            raise SpecError(f"{r.source}: {where}: must be a string, got {v!r}")
         return v
     if key in ("s_n", "period"):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -315,6 +332,15 @@ def studies_dir() -> Path:
     from importlib import resources
 
     return Path(str(resources.files("studies")))
+
+
+def fault_suite() -> list[str]:
+    """The fault scripts a study condition may name (``studies/faults/*.toml``)."""
+    return sorted(p.stem for p in (studies_dir() / "faults").glob("*.toml"))
+
+
+def fault_path(name: str) -> Path:
+    return studies_dir() / "faults" / f"{name}.toml"
 
 
 def study_names() -> list[str]:

@@ -19,6 +19,9 @@ TRIAL_COLUMNS = (
     "distance_cm", "cm_per_cycle", "bl_per_cycle", "t_d60_s", "duty_factor",
     "cycles", "gait_period_s", "stop_reason", "exit_code", "sim_time_s", "wall_time_s",
     "run_dir",
+    # fault studies (docs/faults.md): empty for the others
+    "fault", "fault_start_s", "firmware_exit_code", "torque_on_at_end", "kept_running",
+    "survived", "detected",
 )
 CYCLE_COLUMNS = ("condition", "trial", "cycle", "t_end_s", "stride_cm", "displacement_cm",
                  "displacement_bl")

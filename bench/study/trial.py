@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -34,7 +35,7 @@ import numpy as np
 
 from firmware_bridge.errors import MerbenchError
 
-from .spec import Condition, StudySpec
+from .spec import NO_FAULT, Condition, StudySpec, fault_path
 
 D60_M = 0.60
 # firmware flag of each condition field (docs/firmware.md)
@@ -59,6 +60,7 @@ class Trial:
     clock: str | None = None          # "lockstep" when merbench run offers it
     rt_priority: int | None = None    # None: merbench run's default
     pin: bool = True                  # False: --no-pin (several trials share the CPUs)
+    firmware: str | None = None       # a firmware command instead of the reference one
 
     @property
     def key(self) -> tuple[str, int]:
@@ -78,10 +80,10 @@ class Trial:
 
 
 def trials_of(spec: StudySpec, clock: str | None = None, rt_priority: int | None = None,
-              pin: bool = True) -> list[Trial]:
+              pin: bool = True, firmware: str | None = None) -> list[Trial]:
     """Every trial of a study, condition by condition."""
     return [Trial(spec.name, c, k, spec.seed + k, spec.stop, spec.cycles, spec.distance_m,
-                  spec.max_time_s, spec.ahead_m, clock, rt_priority, pin)
+                  spec.max_time_s, spec.ahead_m, clock, rt_priority, pin, firmware)
             for c in spec.conditions for k in range(spec.trials)]
 
 
@@ -196,9 +198,11 @@ def run_argv(trial: Trial, run_dir: Path) -> list[str]:
           if getattr(c, f) is not None]
     if trial.stop == "cycles":
         fw.append(f"--cycles {trial.cycles}")
+    if c.firmware_args:
+        fw.append(c.firmware_args)
     argv = [sys.executable, "-m", "bench.cli", "run", "--robot", c.robot, "--terrain", c.terrain,
             "--seed", str(trial.seed), "--start", f"{x!r},{y!r},{yaw!r}", "--mode", c.mode,
-            "--firmware-args", " ".join(fw), "--duration", _fmt(trial.max_time_s),
+            f"--firmware-args={' '.join(fw)}", "--duration", _fmt(trial.max_time_s),
             "--distance", _fmt(trial.distance_m if trial.stop == "distance" else 0),
             "--out", str(run_dir), "--quiet", "--no-mocap"]
     if "--no-plots" in merbench_run_options():  # the study draws its own figures
@@ -209,6 +213,10 @@ def run_argv(trial: Trial, run_dir: Path) -> list[str]:
         argv.append("--no-pin")
     if trial.clock:
         argv += ["--clock", trial.clock]
+    if c.fault not in (None, NO_FAULT):
+        argv += ["--faults", str(fault_path(c.fault))]
+    if trial.firmware:
+        argv += ["--firmware", trial.firmware]
     return argv
 
 
@@ -271,7 +279,9 @@ def run_trial(trial_d: dict[str, Any], out: str) -> dict[str, Any]:
         return {"error": f"exit {proc.returncode}, no summary: {last[0]}", "key": key,
                 "interrupted": proc.returncode in (130, -signal.SIGINT),
                 "bad_input": proc.returncode == BAD_INPUT}
-    if summary.get("status") != "completed" or summary.get("stop_reason") in FAILED_STOPS:
+    # under a fault a firmware's crash is what is measured; the bench's is not
+    failed_stops = FAULT_FAILED_STOPS if trial.condition.fault is not None else FAILED_STOPS
+    if summary.get("status") != "completed" or summary.get("stop_reason") in failed_stops:
         why = summary.get("firmware_exit") or summary.get("stop_reason")
         last = _last_line(rd / "firmware.log")
         return {"error": f"exit {proc.returncode}, run {summary.get('status')}: {why}"
@@ -325,6 +335,7 @@ def _last_line(path: Path) -> str:
 BAD_INPUT = 2   # merbench run's exit code for a refused command line: never retried
 # a run that stopped like this measured the bench, not the robot: no row, run it again
 FAILED_STOPS = ("firmware crashed", "error", "interrupted")
+FAULT_FAILED_STOPS = ("error", "interrupted")
 STOP_REASONS = {"firmware exited": "cycles", "distance": "distance", "terrain edge": "edge",
                 "duration": "time"}
 
@@ -360,6 +371,8 @@ def trial_row(trial: Trial, rd: Path, summary: dict, meta: dict, exit_code: int,
         "exit_code": exit_code, "sim_time_s": summary.get("sim_time_s"),
         "wall_time_s": round(wall, 3), "run_dir": rel,
     }
+    if c.fault is not None:
+        row.update(fault_columns(rd, summary))
     for cy in cyc:
         cy.update(condition=c.key, trial=trial.index)
     return row, cyc
@@ -410,3 +423,27 @@ def _from_logs(rd: Path, yaw0: float, summary: dict, period: float, body_length:
                        "displacement_cm": round(100 * (db - d0), 3),
                        "displacement_bl": round((db - d0) / body_length, 4)})
     return t_d60, cycles
+
+
+# a line of a firmware's log that says it saw something wrong (the reference firmware's
+# "mer_gait: fault: ..." and "mer_gait: error: ..."; most programs say one of these)
+DETECTED = re.compile(r"(?i)\bfault\b|\berror:")
+
+
+def fault_columns(rd: Path, summary: dict) -> dict[str, Any]:
+    """A fault trial's own columns (docs/faults.md): whether the firmware kept running or
+    stopped with every torque off (survived), and whether its log said so (detected)."""
+    applied = (summary.get("faults") or {}).get("applied") or []
+    code = summary.get("firmware_exit_code")
+    torque_on = summary.get("torque_on_at_end") or []
+    try:
+        log = (rd / "firmware.log").read_text(errors="replace")
+    except OSError:
+        log = ""
+    return {
+        "fault_start_s": applied[0]["t_start_s"] if applied else None,
+        "firmware_exit_code": code, "torque_on_at_end": len(torque_on),
+        "kept_running": code == 0 and summary.get("stop_reason") != "error",
+        "survived": not torque_on and summary.get("stop_reason") != "error",
+        "detected": bool(DETECTED.search(log)),
+    }

@@ -2,7 +2,8 @@
 
 Knows only a serial port, a baud and its config file. Exit codes: 0 done (or stopped by
 SIGINT/SIGTERM), 2 bad config or command line, 3 port cannot be opened, 4 a device did
-not answer its ping (or is another model than the config says), 5 bus failure (set-up, running, or torque-off not confirmed).
+not answer its ping (or is another model than the config says), 5 bus failure (set-up, running, or torque-off not confirmed), 6 a servo died or latched a hardware error and
+the config says stop (torque off first).
 """
 
 from __future__ import annotations
@@ -58,6 +59,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--cycles", type=int, help="periods to run, then stop (default: until "
                                                 "SIGINT/SIGTERM)")
     ap.add_argument("--mavlink", metavar="URL", help="telemetry, e.g. udpout:127.0.0.1:14550")
+    ap.add_argument("--on-dead-servo", choices=("walk_on", "stop"), default=None,
+                    help="a servo that stops answering or latches an error: walk on without "
+                         "it, or stop with torque off (default: config faults.on_dead_servo)")
+    ap.add_argument("--reboot-latched", action=argparse.BooleanOptionalAction, default=None,
+                    help="reboot a servo whose hardware error switched its torque off "
+                         "(default: config faults.reboot_latched)")
     return ap
 
 
@@ -69,7 +76,8 @@ def configure(args: argparse.Namespace):
         "fast_sync_read": args.fast_sync_read, "gait_a_pitch": args.ap,
         "gait_a_body": args.ab, "gait_a_leg": args.aleg, "gait_duty": args.duty,
         "gait_phase_lb": args.phase_lb,
-        "gait_spatial_period": args.spatial_period}.items() if v is not None}
+        "gait_spatial_period": args.spatial_period, "on_dead_servo": args.on_dead_servo,
+        "reboot_latched": args.reboot_latched}.items() if v is not None}
     if args.cycles is not None and args.cycles < 1:
         raise ConfigError(f"--cycles: must be at least 1, got {args.cycles}")
     return cfg.with_overrides(**changes) if changes else cfg
@@ -97,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"{PROG}: {st.periods} periods, {st.ticks} ticks in {st.elapsed_s:.3f} s = "
           f"{st.achieved_hz:.2f} Hz achieved (requested {cfg.rate_hz:g} Hz), "
           f"late {st.late}, skipped {st.skipped}, worst lateness "
-          f"{st.worst_lateness_s * 1e3:.2f} ms, bus errors {st.bus_errors}", flush=True)
+          f"{st.worst_lateness_s * 1e3:.2f} ms, bus errors {st.bus_errors} "
+          f"({st.retried} recovered by a retry)", flush=True)
     if failed:
         raise BusError(f"torque off not confirmed by servo ID {failed[0]} "
                        f"({cfg.joint_name(failed[0])}) and {len(failed) - 1} more")

@@ -23,6 +23,7 @@ ADDR_HARDWARE_ERROR = 70        # 1 byte, read-only
 # Pings per device at start-up before it counts as missing: the SDK waits ~34 ms for a
 # status (its USB latency budget), which a busy host or a slow adapter can overrun once.
 PING_TRIES = 3
+TORQUE_OFF_TRIES = 3            # tries of each servo's torque-off at shutdown
 ADDR_POSITION_D_GAIN = 80       # 2 bytes, RAM (XC330-M288-T factory 500)
 ADDR_POSITION_I_GAIN = 82       # 2 bytes, RAM (factory 0)
 ADDR_POSITION_P_GAIN = 84       # 2 bytes, RAM (XC330-M288-T factory 1100)
@@ -86,13 +87,42 @@ class ServoBus:
         self.errors = 0  # failed transfers while running
 
     # -- start-up -------------------------------------------------------------------
-    def ping(self, dxl_id: int, tries: int = PING_TRIES) -> int | None:
-        """Model number of ``dxl_id``, or None when it answers none of ``tries`` pings."""
-        for _ in range(tries):
-            model, result, _ = self.packet.ping(self.port, dxl_id)
-            if result == sdk.COMM_SUCCESS:
-                return model
+    def ping(self, dxl_id: int, tries: int = PING_TRIES, patient: bool = True) -> int | None:
+        """Model number of ``dxl_id``, or None when it answers none of ``tries`` pings
+        (``patient`` False: the SDK's own timeout, no margin; for a running robot)."""
+        if not patient:
+            self.port.margin_ms = 0.0
+        try:
+            for _ in range(tries):
+                model, result, _ = self.packet.ping(self.port, dxl_id)
+                if result == sdk.COMM_SUCCESS:
+                    return model
+                self.port.clearPort()
+        finally:
+            self.port.margin_ms = CONFIRM_MARGIN_MS
         return None
+
+    def reboot(self, dxl_id: int) -> bool:
+        """REBOOT one servo (clears a latched Hardware Error; RAM back to its defaults,
+        so torque off); True when it confirmed."""
+        result, _ = self.packet.reboot(self.port, dxl_id)
+        return result == sdk.COMM_SUCCESS
+
+    def hardware_errors(self, ids: tuple[int, ...]) -> dict[int, int] | None:
+        """Hardware Error Status of ``ids`` by one Sync Read, or None when it failed."""
+        reader = sdk.GroupSyncRead(self.port, self.packet, ADDR_HARDWARE_ERROR, 1)
+        for i in ids:
+            reader.addParam(i)
+        self.port.margin_ms = 0.0
+        try:
+            result = reader.txRxPacket()
+        finally:
+            self.port.margin_ms = CONFIRM_MARGIN_MS
+        if result != sdk.COMM_SUCCESS:
+            self.errors += 1
+            self.port.clearPort()
+            return None
+        return {i: reader.getData(i, ADDR_HARDWARE_ERROR, 1) for i in ids}
 
     def require(self, ids: list[int], name_of=lambda i: "") -> dict[int, int]:
         """Ping every ID; the first silent one raises ``MissingServoError`` naming it.
@@ -223,8 +253,12 @@ class ServoBus:
         """Torque Enable = 0 on every servo, each confirmed; returns the IDs that failed."""
         failed = []
         for i in ids:
-            result, _ = self.packet.write1ByteTxRx(self.port, i, ADDR_TORQUE_ENABLE, 0)
-            if result != sdk.COMM_SUCCESS:
+            for _ in range(TORQUE_OFF_TRIES):   # a lost status is tried again, not given up
+                result, _ = self.packet.write1ByteTxRx(self.port, i, ADDR_TORQUE_ENABLE, 0)
+                if result == sdk.COMM_SUCCESS:
+                    break
+                self.port.clearPort()
+            else:
                 failed.append(i)
         return failed
 

@@ -23,6 +23,7 @@ from .gait import GaitParams
 from .errors import ConfigError
 
 DEFAULT_CONFIG = "default_config.toml"
+ON_DEAD_SERVO = ("walk_on", "stop")
 _PI_EXPR = re.compile(r"^\s*([+-]?)\s*(\d+(?:\.\d*)?)?\s*\*?\s*pi\s*(?:/\s*(\d+(?:\.\d*)?))?\s*$")
 
 
@@ -76,6 +77,11 @@ class FirmwareConfig:
         siso_gain: p of the SISO law (rad).
         a_pitch_min, a_pitch_max: safe range of A_p (rad), applied in both modes.
         max_bus_failures: consecutive failed ticks before the firmware gives up.
+        read_retries: tries again of a failed read within its tick.
+        dead_after_ticks: failed ticks in a row before the silent devices are pinged.
+        on_dead_servo: "walk_on" (without it) or "stop" (torque off, exit 6).
+        reboot_latched: reboot a servo whose Shutdown switched its torque off.
+        health_check: read every servo's Hardware Error Status once a period.
     """
 
     yaw_ids: tuple[int, ...]
@@ -103,6 +109,11 @@ class FirmwareConfig:
     a_pitch_min: float
     a_pitch_max: float
     max_bus_failures: int
+    read_retries: int = 1
+    dead_after_ticks: int = 5
+    on_dead_servo: str = "walk_on"
+    reboot_latched: bool = False
+    health_check: bool = True
     source: str = field(default="<defaults>", compare=False)
 
     def zero_of(self, dxl_id: int) -> int:
@@ -181,6 +192,12 @@ class _Table:
             raise self.fail(key, f"must be true or false, got {v!r}")
         return v
 
+    def choice(self, key: str, default: str, choices: tuple[str, ...]) -> str:
+        v = self._value(key, default)
+        if v not in choices:
+            raise self.fail(key, f"must be one of {', '.join(choices)}, got {v!r}")
+        return v
+
     def ids(self, key: str, default: list[int]) -> tuple[int, ...]:
         v = self._value(key, default)
         if not isinstance(v, list) or any(isinstance(x, bool) or not isinstance(x, int)
@@ -257,8 +274,8 @@ def load_config(path: str | Path | None = None) -> FirmwareConfig:
 
 def _build(data: dict, source: str) -> FirmwareConfig:
     t = {name: _Table(data.get(name, {}), source, name)
-         for name in ("ids", "hub", "bus", "servo", "gait", "siso")}
-    ids, hub, bus, servo, gait, siso = t.values()
+         for name in ("ids", "hub", "bus", "servo", "gait", "siso", "faults")}
+    ids, hub, bus, servo, gait, siso, faults = t.values()
     cfg = FirmwareConfig(
         yaw_ids=ids.ids("yaw", []),
         pitch_ids=ids.ids("pitch", []),
@@ -297,6 +314,11 @@ def _build(data: dict, source: str) -> FirmwareConfig:
         a_pitch_min=siso.number("a_pitch_min", 0.0, 0.0, math.pi / 2, angle=True),
         a_pitch_max=siso.number("a_pitch_max", math.pi / 4, 0.0, math.pi / 2, angle=True),
         max_bus_failures=bus.integer("max_failed_ticks", 50, 1, 1_000_000),
+        read_retries=faults.integer("read_retries", 1, 0, 10),
+        dead_after_ticks=faults.integer("dead_after_ticks", 5, 1, 1_000_000),
+        on_dead_servo=faults.choice("on_dead_servo", "walk_on", ON_DEAD_SERVO),
+        reboot_latched=faults.boolean("reboot_latched", False),
+        health_check=faults.boolean("health_check", True),
         source=source,
     )
     for table in t.values():

@@ -13,14 +13,14 @@ import math
 import sys
 import time
 from dataclasses import dataclass, replace
-from typing import Callable, Iterator, TextIO
+from typing import Any, Callable, Iterator, TextIO
 
 import numpy as np
 
 from .adaptation import DutyFactorMeter, siso_amplitude
-from .bus_client import RAD_PER_PULSE, ServoBus
+from .bus_client import ADDR_TORQUE_ENABLE, RAD_PER_PULSE, ServoBus
 from .config import FirmwareConfig
-from .errors import BusError, WrongModelError
+from .errors import BusError, ServoFaultError, WrongModelError
 from .gait import Posture, posture
 from .telemetry import Telemetry
 
@@ -40,6 +40,7 @@ class LoopStats:
             slot (its deadline + 1/rate, or its actual end if it overran).
         periods: gait periods completed.
         bus_errors: failed transfers (reads that timed out or were corrupt).
+        retried: reads that failed and then succeeded on a retry in the same tick.
     """
 
     ticks: int = 0
@@ -49,6 +50,7 @@ class LoopStats:
     elapsed_s: float = 0.0
     periods: int = 0
     bus_errors: int = 0
+    retried: int = 0
 
     @property
     def achieved_hz(self) -> float:
@@ -98,6 +100,15 @@ class Controller:
         self._boot = clock()
         ids = cfg.servo_ids
         self._ids = ids
+        # faults: the servos read each tick (the ones answering), those that went silent
+        # or latched a hardware error (ID -> why), the hub's health, reboots per servo
+        self.live: tuple[int, ...] = ids
+        self.dead: dict[int, str] = {}
+        self.latched: dict[int, int] = {}
+        self.hub_ok = True
+        self.reboots: dict[int, int] = {}
+        self._since_recheck = 0
+        self._health_in: int | None = None     # ticks to a health check tried again
         self._sign = np.array([-1 if i in cfg.reversed_ids else 1 for i in ids])
         self._zero = np.array([cfg.zero_of(i) for i in ids])
 
@@ -194,22 +205,140 @@ class Controller:
             self.bus.write_goals(self.goals_of(p))
         except BusError:
             ok = False
-        present = self.bus.read_positions(self._ids, cfg.fast_sync_read)
+        present = self._read(lambda: self.bus.read_positions(self.live, cfg.fast_sync_read))
         if present is None:
             ok = False
         else:
             self.positions = present
-        contacts = self.bus.read_contacts(cfg.hub_id, cfg.contact_address, cfg.contact_size)
-        if contacts is None:
-            ok = False
-        else:
-            meter.add(contacts)
+        if self.hub_ok:
+            contacts = self._read(lambda: self.bus.read_contacts(
+                cfg.hub_id, cfg.contact_address, cfg.contact_size))
+            if contacts is None:
+                ok = False
+            else:
+                meter.add(contacts)
         if self.telemetry is not None:
             self.telemetry.poll(self.clock())
         self._failed_in_a_row = 0 if ok else self._failed_in_a_row + 1
+        if self._failed_in_a_row and self._failed_in_a_row % cfg.dead_after_ticks == 0:
+            if self._diagnose():
+                self._failed_in_a_row = 0
         if self._failed_in_a_row >= cfg.max_bus_failures:
             raise BusError(f"{self._failed_in_a_row} control ticks in a row failed on "
                            f"{self.bus.port_name} (is the robot powered and connected?)")
+        if self._health_in is not None:
+            self._health_in -= 1
+            if self._health_in <= 0:
+                self._health_check()
+        self._since_recheck += 1
+        if self._since_recheck >= cfg.rate_hz and (self.dead or not self.hub_ok):
+            self._since_recheck = 0
+            self._recheck()
+
+    # -- faults: what a good lab controller does when the robot fails under it --------
+    def fault(self, text: str) -> None:
+        """Say a fault, in the log (``mer_gait: fault: ...``) and the telemetry."""
+        print(f"mer_gait: fault: {text}", file=self.out, flush=True)
+        if self.telemetry is not None:
+            self.telemetry.status(text)
+
+    def _read(self, read: Callable[[], Any]) -> Any:
+        """A read, tried again up to ``read_retries`` times when it fails."""
+        for attempt in range(1 + self.cfg.read_retries):
+            value = read()
+            if value is not None:
+                if attempt:
+                    self.stats.retried += 1
+                return value
+        return None
+
+    def _diagnose(self) -> bool:
+        """Reads keep failing: ping the devices read each tick, name the silent ones and
+        walk on without them (or stop, per ``on_dead_servo``). True if one was found."""
+        cfg = self.cfg
+        silent = [i for i in self.live if self.bus.ping(i, tries=2, patient=False) is None]
+        hub_silent = self.hub_ok and self.bus.ping(cfg.hub_id, tries=2, patient=False) is None
+        if len(silent) == len(self.live) and self.live:
+            return False          # nothing answers: no robot to walk (max_failed_ticks says so)
+        for i in silent:
+            self.dead[i] = "not answering"
+            self._lost(i, "is not answering")
+        self.live = tuple(i for i in self.live if i not in self.dead)
+        if hub_silent:
+            self.hub_ok = False
+            self.fault(f"hub ID {cfg.hub_id} is not answering: walking on without foot "
+                       "contacts (A_p held)")
+        return bool(silent or hub_silent)
+
+    def _lost(self, i: int, what: str) -> None:
+        name = self.cfg.joint_name(i)
+        if self.cfg.on_dead_servo == "stop":
+            self.fault(f"servo ID {i} ({name}) {what}: stopping, torque off")
+            raise ServoFaultError(f"servo ID {i} ({name}) {what}; stopped (faults.on_dead_servo "
+                                  "= \"stop\")")
+        self.fault(f"servo ID {i} ({name}) {what}: walking on without it")
+
+    def _recheck(self) -> None:
+        """Once a second: is a device named silent back (power back: it restarted)?"""
+        cfg = self.cfg
+        for i in list(self.dead):
+            if self.bus.ping(i, tries=1, patient=False) is None:
+                continue
+            try:
+                self._configure(i)
+            except BusError:
+                continue
+            del self.dead[i]
+            self.live = tuple(j for j in self._ids if j not in self.dead)
+            self.fault(f"servo ID {i} ({cfg.joint_name(i)}) answers again: re-configured, "
+                       "back in the gait")
+        if not self.hub_ok and self.bus.ping(cfg.hub_id, tries=1, patient=False) is not None:
+            self.hub_ok = True
+            self.fault(f"hub ID {cfg.hub_id} answers again: foot contacts back")
+
+    def _configure(self, i: int) -> None:
+        cfg = self.cfg
+        gains = {i: cfg.lift_position_gains} if i in cfg.lift_ids else None
+        self.bus.configure([i], cfg.profile_velocity, cfg.profile_acceleration,
+                           position_gains=gains)
+
+    def _health_check(self) -> None:
+        """Once a period: every servo's Hardware Error Status. A latched servo is
+        rebooted and re-configured when ``reboot_latched`` (three times at most), else
+        named and handled as ``on_dead_servo`` says."""
+        cfg = self.cfg
+        errors = self.bus.hardware_errors(self.live) if self.live else None
+        # a failed check is tried again ten ticks later, not a period later
+        self._health_in = None if errors is not None or not self.live else 10
+        for i, err in (errors or {}).items():
+            if not err or i in self.latched:
+                continue
+            what = f"reports Hardware Error Status 0x{err:02x} ({hardware_error_names(err)})"
+            try:
+                shut_down = self.bus.read(i, ADDR_TORQUE_ENABLE, 1) == 0
+            except BusError:
+                shut_down = True
+            if not shut_down:       # an error outside its Shutdown bits: it still drives
+                self.latched[i] = err
+                self.fault(f"servo ID {i} ({cfg.joint_name(i)}) {what}: torque still on, "
+                           "walking on")
+                continue
+            what += ", torque off (Shutdown)"
+            if cfg.reboot_latched and self.reboots.get(i, 0) < 3:
+                self.reboots[i] = self.reboots.get(i, 0) + 1
+                try:
+                    if not self.bus.reboot(i):
+                        raise BusError("no status")
+                    self._configure(i)
+                except BusError:
+                    self.latched[i] = err
+                    self._lost(i, f"{what}, and its reboot failed")
+                    continue
+                self.fault(f"servo ID {i} ({cfg.joint_name(i)}) {what}: rebooted and "
+                           "re-configured")
+            else:
+                self.latched[i] = err
+                self._lost(i, what)
 
     def _end_period(self, index: int, meter: DutyFactorMeter) -> None:
         cfg = self.cfg
@@ -220,6 +349,8 @@ class Controller:
         report = PeriodReport(index, duty_hat, self.a_pitch, meter.ticks)
         self.reports.append(report)
         self.stats.periods += 1
+        if cfg.health_check:
+            self._health_check()
         print(f"period {index} d_hat={duty_hat:.4f} A_p={self.a_pitch:.4f} "
               f"ticks={meter.ticks}", file=self.out, flush=True)
         if self.telemetry is not None:
@@ -258,10 +389,20 @@ class Controller:
         """
         failed: list[int] = []
         try:
-            if self._torque_touched:
-                failed = self.bus.torque_off(list(self.cfg.servo_ids))
+            if self._torque_touched:   # a servo known dead has no power to switch off
+                failed = self.bus.torque_off([i for i in self.cfg.servo_ids
+                                              if i not in self.dead])
         finally:
             self.bus.close()
             if self.telemetry is not None:
                 self.telemetry.close()
         return failed
+
+
+HARDWARE_ERRORS = ((0x01, "input voltage"), (0x04, "overheating"), (0x08, "motor encoder"),
+                   (0x10, "electrical shock"), (0x20, "overload"))   # e-manual, address 70
+
+
+def hardware_error_names(status: int) -> str:
+    """The Hardware Error Status bits in words, e.g. "overload, overheating"."""
+    return ", ".join(name for bit, name in HARDWARE_ERRORS if status & bit) or "unknown"

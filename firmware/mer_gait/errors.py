@@ -37,3 +37,9 @@ class BusError(FirmwareError):
     """Communication failed during set-up, or for too long while running."""
 
     exit_code = 5
+
+
+class ServoFaultError(FirmwareError):
+    """A servo died or latched a hardware error, and the config says stop (torque off)."""
+
+    exit_code = 6

@@ -36,6 +36,10 @@ class Telemetry:
         self.sent_heartbeats = 0
         self.mocap = None  # the latest ATT_POS_MOCAP received (NED), if any
 
+    def status(self, text: str, severity: int = 4) -> None:
+        """A STATUSTEXT (MAV_SEVERITY_WARNING by default): a fault, for the ground station."""
+        self.mav.statustext_send(severity, text.encode()[:50])
+
     def poll(self, now: float) -> None:
         """Read what has arrived, and send a HEARTBEAT when one is due; ``now`` is
         monotonic time (s).

@@ -378,6 +378,12 @@ class ServoDevice(Device):
             t.set("Goal Position", t.get("Present Position"))
         self._rebuild_command()
 
+    def power_off(self) -> None:
+        """The servo loses power (a dead servo, an unplugged cable): torque off, limp.
+        Power back is a restart (``reboot``)."""
+        self.table.set("Torque Enable", 0)
+        self._rebuild_command()
+
     def _restart(self) -> None:
         super()._restart()
         self._last_state = None            # RAM was reset: refresh on next read
