@@ -108,14 +108,17 @@ class ServoBus:
         result, _ = self.packet.reboot(self.port, dxl_id)
         return result == sdk.COMM_SUCCESS
 
-    def hardware_errors(self, ids: tuple[int, ...]) -> dict[int, int] | None:
-        """Hardware Error Status of ``ids`` by one Sync Read, or None when it failed."""
+    def hardware_errors(self, ids: tuple[int, ...], fast: bool = False) -> dict[int, int] | None:
+        """Hardware Error Status of ``ids`` by one Sync Read (or Fast Sync Read: one status
+        packet, about 2 ms for 34 servos at 1 Mbps), or None when it failed."""
         reader = sdk.GroupSyncRead(self.port, self.packet, ADDR_HARDWARE_ERROR, 1)
         for i in ids:
             reader.addParam(i)
         self.port.margin_ms = 0.0
         try:
-            result = reader.txRxPacket()
+            result = reader.fastSyncRead() if fast else reader.txRxPacket()
+        except (IndexError, ValueError):     # the SDK's unchecked fast-read reply (above)
+            result = sdk.COMM_RX_CORRUPT
         finally:
             self.port.margin_ms = CONFIRM_MARGIN_MS
         if result != sdk.COMM_SUCCESS:

@@ -307,7 +307,7 @@ class Controller:
         rebooted and re-configured when ``reboot_latched`` (three times at most), else
         named and handled as ``on_dead_servo`` says."""
         cfg = self.cfg
-        errors = self.bus.hardware_errors(self.live) if self.live else None
+        errors = self.bus.hardware_errors(self.live, cfg.fast_sync_read) if self.live else None
         # a failed check is tried again ten ticks later, not a period later
         self._health_in = None if errors is not None or not self.live else 10
         for i, err in (errors or {}).items():
