@@ -44,6 +44,7 @@ FAULT_KINDS = {
     "reply_latency": "bus", "line_noise": "bus", "baud_stuck": "bus",
     "contact_stuck": "bus", "contact_dropout": "bus", "hub_silent": "bus",
     "markers_occluded": "mocap", "markers_swapped": "mocap", "mavlink_lost": "mocap",
+    "natnet_lost": "mocap",
 }
 SERVO_TARGET = ("servo_dead", "servo_error", "servo_weak", "encoder_offset")
 

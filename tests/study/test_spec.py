@@ -86,7 +86,7 @@ def test_every_shipped_study_loads_or_says_what_it_needs():
 
 def test_paper_has_every_figure():
     p = load_study("paper")
-    assert set(p.include) == set(study_names()) - {"paper"}
+    assert set(p.include) == set(study_names()) - {"paper", "faults"}   # faults: not a figure
 
 
 BAD = [
