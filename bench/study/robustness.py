@@ -66,7 +66,9 @@ def fault_table(out: Path):
     import pandas as pd
 
     trials = pd.read_csv(out / "trials.csv")
-    trials["fault"] = trials["fault"].fillna(NO_FAULT)
+    # (the condition key names the fault too: "/fault=NAME")
+    named = trials["condition"].str.extract(r"/fault=([^/]*)")[0]
+    trials["fault"] = trials["fault"].fillna(named).fillna(NO_FAULT)
     fw = trials["condition"].str.extract(r"/fw=(.*)$")[0].fillna("")
     trials["firmware_args"] = fw
     base = trials[(trials["fault"] == NO_FAULT) & (fw == "")].set_index("seed")

@@ -372,7 +372,7 @@ def trial_row(trial: Trial, rd: Path, summary: dict, meta: dict, exit_code: int,
         "wall_time_s": round(wall, 3), "run_dir": rel,
     }
     if c.fault is not None:
-        row.update(fault_columns(rd, summary))
+        row.update(fault=c.fault, **fault_columns(rd, summary))
     for cy in cyc:
         cy.update(condition=c.key, trial=trial.index)
     return row, cyc

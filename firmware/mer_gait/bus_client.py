@@ -24,6 +24,7 @@ ADDR_HARDWARE_ERROR = 70        # 1 byte, read-only
 # status (its USB latency budget), which a busy host or a slow adapter can overrun once.
 PING_TRIES = 3
 TORQUE_OFF_TRIES = 3            # tries of each servo's torque-off at shutdown
+WRITE_TRIES = 3                 # tries of a confirmed write whose status did not come
 ADDR_POSITION_D_GAIN = 80       # 2 bytes, RAM (XC330-M288-T factory 500)
 ADDR_POSITION_I_GAIN = 82       # 2 bytes, RAM (factory 0)
 ADDR_POSITION_P_GAIN = 84       # 2 bytes, RAM (XC330-M288-T factory 1100)
@@ -148,7 +149,11 @@ class ServoBus:
         """Write one register and wait for its status; raises ``BusError`` on failure."""
         fn = {1: self.packet.write1ByteTxRx, 2: self.packet.write2ByteTxRx,
               4: self.packet.write4ByteTxRx}[size]
-        result, error = fn(self.port, dxl_id, address, value)
+        for _ in range(WRITE_TRIES):     # a lost or corrupt status: the write is sent again
+            result, error = fn(self.port, dxl_id, address, value)
+            if result == sdk.COMM_SUCCESS:
+                break
+            self.port.clearPort()
         if result != sdk.COMM_SUCCESS:
             raise BusError(f"servo ID {dxl_id}: write of address {address} failed: "
                            f"{self.packet.getTxRxResult(result)}")

@@ -331,8 +331,11 @@ class Controller:
                         raise BusError("no status")
                     self._configure(i)
                 except BusError:
+                    if self.reboots[i] < 3:     # a lossy bus: tried again ten ticks on
+                        self._health_in = 10
+                        continue
                     self.latched[i] = err
-                    self._lost(i, f"{what}, and its reboot failed")
+                    self._lost(i, f"{what}, and three reboots failed")
                     continue
                 self.fault(f"servo ID {i} ({cfg.joint_name(i)}) {what}: rebooted and "
                            "re-configured")
