@@ -25,6 +25,7 @@ from .gait import Posture, posture
 from .telemetry import Telemetry
 
 MODES = ("open", "siso")
+MIN_TICKS_STUCK = 20    # ticks of a period before a contact bit that never changed is said
 
 
 @dataclass
@@ -109,6 +110,8 @@ class Controller:
         self.reboots: dict[int, int] = {}
         self._since_recheck = 0
         self._health_in: int | None = None     # ticks to a health check tried again
+        self._errors_said = self._retried_said = 0
+        self.stuck_feet: set[int] = set()
         self._sign = np.array([-1 if i in cfg.reversed_ids else 1 for i in ids])
         self._zero = np.array([cfg.zero_of(i) for i in ids])
 
@@ -302,6 +305,24 @@ class Controller:
         self.bus.configure([i], cfg.profile_velocity, cfg.profile_acceleration,
                            position_gains=gains)
 
+    def _plausibility(self, index: int, meter: DutyFactorMeter) -> None:
+        """Once a period: say the failed transfers, and a foot whose contact bit never
+        changed while the gait lifted and lowered it (a stuck or dead sensor; said once)."""
+        errors = self.bus.errors
+        new, self._errors_said = errors - self._errors_said, errors
+        if new:
+            self.fault(f"{new} failed transfers in period {index} "
+                       f"({self.stats.retried - self._retried_said} recovered by a retry)")
+        self._retried_said = self.stats.retried
+        if meter.ticks < MIN_TICKS_STUCK:
+            return
+        for k, frac in enumerate(meter.per_foot()):
+            if frac in (0.0, 1.0) and k not in self.stuck_feet:
+                self.stuck_feet.add(k)
+                self.fault(f"foot {k // 2}{'LR'[k % 2]} (hub bit {self.cfg.foot_bits[k]}) read "
+                           f"{int(frac)} for the whole period {index}: its contact sensor "
+                           "may be stuck")
+
     def _health_check(self) -> None:
         """Once a period: every servo's Hardware Error Status. A latched servo is
         rebooted and re-configured when ``reboot_latched`` (three times at most), else
@@ -354,6 +375,7 @@ class Controller:
         self.stats.periods += 1
         if cfg.health_check:
             self._health_check()
+            self._plausibility(index, meter)
         print(f"period {index} d_hat={duty_hat:.4f} A_p={self.a_pitch:.4f} "
               f"ticks={meter.ticks}", file=self.out, flush=True)
         if self.telemetry is not None:
