@@ -257,17 +257,25 @@ class ServoBus:
         return value
 
     # -- shutdown -------------------------------------------------------------------
-    def torque_off(self, ids: list[int]) -> list[int]:
-        """Torque Enable = 0 on every servo, each confirmed; returns the IDs that failed."""
+    def torque_off(self, ids: list[int], tries: int = TORQUE_OFF_TRIES,
+                   patient: bool = True) -> list[int]:
+        """Torque Enable = 0 on every servo, each confirmed (a lost status is tried again,
+        ``tries`` in all; ``patient`` False: the SDK's timeout, no margin); returns the
+        IDs that failed."""
         failed = []
-        for i in ids:
-            for _ in range(TORQUE_OFF_TRIES):   # a lost status is tried again, not given up
-                result, _ = self.packet.write1ByteTxRx(self.port, i, ADDR_TORQUE_ENABLE, 0)
-                if result == sdk.COMM_SUCCESS:
-                    break
-                self.port.clearPort()
-            else:
-                failed.append(i)
+        if not patient:
+            self.port.margin_ms = 0.0
+        try:
+            for i in ids:
+                for _ in range(tries):
+                    result, _ = self.packet.write1ByteTxRx(self.port, i, ADDR_TORQUE_ENABLE, 0)
+                    if result == sdk.COMM_SUCCESS:
+                        break
+                    self.port.clearPort()
+                else:
+                    failed.append(i)
+        finally:
+            self.port.margin_ms = CONFIRM_MARGIN_MS
         return failed
 
     def close(self) -> None:

@@ -98,6 +98,7 @@ class Controller:
         self._stop = False
         self._torque_touched = False  # set once configure() may have enabled torque
         self._failed_in_a_row = 0
+        self._positions_failed = self._contacts_failed = 0   # failed reads in a row, each
         self._boot = clock()
         ids = cfg.servo_ids
         self._ids = ids
@@ -211,15 +212,19 @@ class Controller:
         present = self._read(lambda: self.bus.read_positions(self.live, cfg.fast_sync_read))
         if present is None:
             ok = False
+            self._positions_failed += 1
         else:
             self.positions = present
+            self._positions_failed = 0
         if self.hub_ok:
             contacts = self._read(lambda: self.bus.read_contacts(
                 cfg.hub_id, cfg.contact_address, cfg.contact_size))
             if contacts is None:
                 ok = False
+                self._contacts_failed += 1
             else:
                 meter.add(contacts)
+                self._contacts_failed = 0
         if self.telemetry is not None:
             self.telemetry.poll(self.clock())
         self._failed_in_a_row = 0 if ok else self._failed_in_a_row + 1
@@ -259,9 +264,12 @@ class Controller:
         """Reads keep failing: ping the devices read each tick, name the silent ones and
         walk on without them (or stop, per ``on_dead_servo``). True if one was found."""
         cfg = self.cfg
-        silent = [i for i in self.live if self.bus.ping(i, tries=2, patient=False) is None]
-        hub_silent = self.hub_ok and self.bus.ping(cfg.hub_id, tries=2, patient=False) is None
-        if len(silent) == len(self.live) and self.live:
+        # only the devices whose reads failed; a device is silent after three pings
+        servos = self.live if self._positions_failed >= cfg.dead_after_ticks else ()
+        silent = [i for i in servos if self.bus.ping(i, tries=3, patient=False) is None]
+        hub_silent = (self.hub_ok and self._contacts_failed >= cfg.dead_after_ticks
+                      and self.bus.ping(cfg.hub_id, tries=3, patient=False) is None)
+        if silent and len(silent) == len(self.live):
             return False          # nothing answers: no robot to walk (max_failed_ticks says so)
         for i in silent:
             self.dead[i] = "not answering"
@@ -414,9 +422,12 @@ class Controller:
         """
         failed: list[int] = []
         try:
-            if self._torque_touched:   # a servo known dead has no power to switch off
+            if self._torque_touched:
+                # every servo, the ones named dead too (once each, the SDK's timeout: one
+                # wrongly named must not keep its torque); only the others must confirm
                 failed = self.bus.torque_off([i for i in self.cfg.servo_ids
                                               if i not in self.dead])
+                self.bus.torque_off(list(self.dead), tries=1, patient=False)
         finally:
             self.bus.close()
             if self.telemetry is not None:
