@@ -35,6 +35,7 @@ import numpy as np
 
 from firmware_bridge.errors import MerbenchError
 
+from .launch import Child
 from .spec import NO_FAULT, Condition, StudySpec, fault_path
 
 D60_M = 0.60
@@ -60,6 +61,7 @@ class Trial:
     clock: str | None = None          # "lockstep" when merbench run offers it
     rt_priority: int | None = None    # None: merbench run's default
     pin: bool = True                  # False: --no-pin (several trials share the CPUs)
+    launcher: str = "fork"            # bench.study.launch: forked from a warm server, or exec
     firmware: str | None = None       # a firmware command instead of the reference one
 
     @property
@@ -80,10 +82,11 @@ class Trial:
 
 
 def trials_of(spec: StudySpec, clock: str | None = None, rt_priority: int | None = None,
-              pin: bool = True, firmware: str | None = None) -> list[Trial]:
+              pin: bool = True, launcher: str = "fork",
+              firmware: str | None = None) -> list[Trial]:
     """Every trial of a study, condition by condition."""
     return [Trial(spec.name, c, k, spec.seed + k, spec.stop, spec.cycles, spec.distance_m,
-                  spec.max_time_s, spec.ahead_m, clock, rt_priority, pin, firmware)
+                  spec.max_time_s, spec.ahead_m, clock, rt_priority, pin, launcher, firmware)
             for c in spec.conditions for k in range(spec.trials)]
 
 
@@ -220,7 +223,7 @@ def run_argv(trial: Trial, run_dir: Path) -> list[str]:
     return argv
 
 
-_LIVE: set[subprocess.Popen] = set()
+_LIVE: set[Child] = set()
 _LIVE_LOCK = threading.Lock()
 
 
@@ -231,14 +234,12 @@ def interrupt_all(sig: int = signal.SIGINT) -> None:
         procs = list(_LIVE)
     for p in procs:
         if p.poll() is None:
-            try:
-                os.killpg(p.pid, sig)
-            except ProcessLookupError:
-                pass
+            p.signal(sig)
 
 
 def run_trial(trial_d: dict[str, Any], out: str) -> dict[str, Any]:
-    """Run one trial (a ``merbench run`` child process) and return its result.
+    """Run one trial (a ``merbench run`` child process, ``bench.study.launch``) and
+    return its result.
 
     Takes and returns plain dicts so it can run in a pool worker or a Ray task. The
     trial's run directory is made fresh (what an interrupted attempt left is removed).
@@ -257,18 +258,18 @@ def run_trial(trial_d: dict[str, Any], out: str) -> dict[str, Any]:
     t0 = time.monotonic()
     # Own session: a Ctrl-C meant for the study is passed on by the study itself, so
     # every trial stops cleanly and in one place.
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            start_new_session=True, text=True)
+    proc = Child(argv, trial.launcher)
     with _LIVE_LOCK:
         _LIVE.add(proc)
     try:
-        output, _ = proc.communicate()
+        proc.wait()
     except BaseException:
         _stop(proc)
         raise
     finally:
         with _LIVE_LOCK:
             _LIVE.discard(proc)
+        output = proc.output()
     wall = time.monotonic() - t0
     key = list(trial.key)
     try:
@@ -309,18 +310,15 @@ def run_trial_retrying(trial_d: dict[str, Any], out: str, retries: int = 0) -> d
     return r
 
 
-def _stop(proc: subprocess.Popen) -> None:
+def _stop(proc: Child) -> None:
     """SIGINT a trial's run (it then leaves a directory flagged interrupted), SIGKILL
     after a grace period."""
     if proc.poll() is None:
+        proc.signal(signal.SIGINT)
         try:
-            os.killpg(proc.pid, signal.SIGINT)
             proc.wait(timeout=10)
-        except (ProcessLookupError, subprocess.TimeoutExpired):
-            try:
-                os.killpg(proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        except subprocess.TimeoutExpired:
+            proc.signal(signal.SIGKILL)
             proc.wait()
 
 
