@@ -54,7 +54,8 @@ def default_workers() -> int:
 def run_study(spec: StudySpec, out: Path, workers: int | None = None, backend: str = "local",
               address: str | None = None, progress: bool = True,
               clock: str | None = "auto", rt_priority: int | None = None,
-              retries: int = 2, launcher: str = "fork") -> StudyRun:
+              retries: int = 2, launcher: str = "fork",
+              firmware: str | None = None) -> StudyRun:
     """Run the trials of ``spec`` missing from ``out/trials.csv``.
 
     Args:
@@ -68,6 +69,7 @@ def run_study(spec: StudySpec, out: Path, workers: int | None = None, backend: s
         launcher: how each trial's ``merbench run`` starts (``bench.study.launch``):
             "fork", from a server that has imported the bench, or "exec", a fresh
             interpreter.
+        firmware: a firmware command (``{port}`` in it) instead of the reference one.
         rt_priority: passed to every trial's ``merbench run --rt-priority`` (None: its
             default). With more than one trial at once, trials run with ``--no-pin``:
             each would otherwise pin its world to the same CPU.
@@ -85,7 +87,8 @@ def run_study(spec: StudySpec, out: Path, workers: int | None = None, backend: s
     cycles = AppendTable(out / "cycles.csv", CYCLE_COLUMNS)
     done = done_keys(table)
     cycles.keep_only(done)   # cycles of a trial whose row a crash cut off: it runs again
-    todo = [t for t in trials_of(spec, clock, rt_priority, pin, launcher) if t.key not in done]
+    todo = [t for t in trials_of(spec, clock, rt_priority, pin, launcher, firmware)
+            if t.key not in done]
     for t in todo:  # a start that cannot be placed fails now, not in a worker
         try:
             trial_mod.start_pose(t)
