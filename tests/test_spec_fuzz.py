@@ -1,5 +1,5 @@
-"""Hypothesis fuzzing of every spec loader: robot, terrain, camera rig, bus and study
-TOML. Each example is a shipped (or documented) spec with one field mutated: replaced by
+"""Hypothesis fuzzing of every spec loader: robot, terrain, camera rig, bus, study and
+fault-script TOML. Each example is a shipped (or documented) spec with one field mutated: replaced by
 a value of any TOML type (huge, negative, NaN, infinite, empty, nested), deleted, or
 joined by an unknown field; or its text cut short or with one character changed.
 
@@ -30,6 +30,7 @@ try:
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
+from bench.faults.spec import load_faults
 from bench.mocap.rig import load_rig
 from bench.robot.spec import load_robot_spec
 from bench.study.spec import load_study
@@ -84,6 +85,23 @@ size = [1280, 1024]
 hfov_deg = 56.0
 """
 
+FAULTS_TOML = """\
+seed = 7
+
+[[fault]]
+kind = "servo_dead"
+joint = "pitch_2"
+at_s = 5.0
+duration_s = 3.0
+
+[[fault]]
+kind = "packet_drop"
+direction = "to_host"
+rate = 0.05
+rate_hz = 0.2
+duration_s = 1.0
+""" + (ROOT / "studies/faults/packet_loss.toml").read_text()
+
 # name -> (the valid text, its file name, the loader, files it reads beside it)
 LOADERS = {
     "robot": ((ROOT / "urdf/mer_n6_point.toml").read_text(), "robot.toml", load_robot_spec, []),
@@ -95,6 +113,7 @@ LOADERS = {
     "rig": (RIG_TOML, "rig.toml", load_rig, []),
     "bus": (BUS_TOML, "bus.toml", load_bus_spec, []),
     "study": ((ROOT / "studies/fig3c4.toml").read_text(), "study.toml", load_study, []),
+    "faults": (FAULTS_TOML, "faults.toml", load_faults, []),
 }
 
 
