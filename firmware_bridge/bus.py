@@ -86,7 +86,7 @@ class Bus:
         self._last_tick = -float("inf")
         self.wake_lead = wake_lead
         self.latency = ReplyLatency()   # how late each request's replies went out
-        self._session = transport.session
+        self._session = getattr(transport, "session", 0)   # a stand-in may have none
         self.faults = None              # a ``bus_faults.BusFaults`` when faults are scripted
 
     @property
@@ -115,10 +115,11 @@ class Bus:
     def service(self, now: float) -> None:
         """One non-blocking cycle at monotonic time ``now`` (see the module docstring)."""
         data = self.transport.read_available()
-        if self.transport.session != self._session:
+        session = getattr(self.transport, "session", 0)
+        if session != self._session:
             # a new client replaced the old one (TCP): the replies still queued for the
             # old one are not the new one's
-            self._session = self.transport.session
+            self._session = session
             self.scheduler.clear()
             self.latency.forget()
         if data:
