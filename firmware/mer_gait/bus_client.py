@@ -23,6 +23,8 @@ ADDR_HARDWARE_ERROR = 70        # 1 byte, read-only
 # Pings per device at start-up before it counts as missing: the SDK waits ~34 ms for a
 # status (its USB latency budget), which a busy host or a slow adapter can overrun once.
 PING_TRIES = 3
+TORQUE_OFF_TRIES = 3            # tries of each servo's torque-off at shutdown
+WRITE_TRIES = 3                 # tries of a confirmed write whose status did not come
 ADDR_POSITION_D_GAIN = 80       # 2 bytes, RAM (XC330-M288-T factory 500)
 ADDR_POSITION_I_GAIN = 82       # 2 bytes, RAM (factory 0)
 ADDR_POSITION_P_GAIN = 84       # 2 bytes, RAM (XC330-M288-T factory 1100)
@@ -86,13 +88,45 @@ class ServoBus:
         self.errors = 0  # failed transfers while running
 
     # -- start-up -------------------------------------------------------------------
-    def ping(self, dxl_id: int, tries: int = PING_TRIES) -> int | None:
-        """Model number of ``dxl_id``, or None when it answers none of ``tries`` pings."""
-        for _ in range(tries):
-            model, result, _ = self.packet.ping(self.port, dxl_id)
-            if result == sdk.COMM_SUCCESS:
-                return model
+    def ping(self, dxl_id: int, tries: int = PING_TRIES, patient: bool = True) -> int | None:
+        """Model number of ``dxl_id``, or None when it answers none of ``tries`` pings
+        (``patient`` False: the SDK's own timeout, no margin; for a running robot)."""
+        if not patient:
+            self.port.margin_ms = 0.0
+        try:
+            for _ in range(tries):
+                model, result, _ = self.packet.ping(self.port, dxl_id)
+                if result == sdk.COMM_SUCCESS:
+                    return model
+                self.port.clearPort()
+        finally:
+            self.port.margin_ms = CONFIRM_MARGIN_MS
         return None
+
+    def reboot(self, dxl_id: int) -> bool:
+        """REBOOT one servo (clears a latched Hardware Error; RAM back to its defaults,
+        so torque off); True when it confirmed."""
+        result, _ = self.packet.reboot(self.port, dxl_id)
+        return result == sdk.COMM_SUCCESS
+
+    def hardware_errors(self, ids: tuple[int, ...], fast: bool = False) -> dict[int, int] | None:
+        """Hardware Error Status of ``ids`` by one Sync Read (or Fast Sync Read: one status
+        packet, about 2 ms for 34 servos at 1 Mbps), or None when it failed."""
+        reader = sdk.GroupSyncRead(self.port, self.packet, ADDR_HARDWARE_ERROR, 1)
+        for i in ids:
+            reader.addParam(i)
+        self.port.margin_ms = 0.0
+        try:
+            result = reader.fastSyncRead() if fast else reader.txRxPacket()
+        except (IndexError, ValueError):     # the SDK's unchecked fast-read reply (above)
+            result = sdk.COMM_RX_CORRUPT
+        finally:
+            self.port.margin_ms = CONFIRM_MARGIN_MS
+        if result != sdk.COMM_SUCCESS:
+            self.errors += 1
+            self.port.clearPort()
+            return None
+        return {i: reader.getData(i, ADDR_HARDWARE_ERROR, 1) for i in ids}
 
     def require(self, ids: list[int], name_of=lambda i: "") -> dict[int, int]:
         """Ping every ID; the first silent one raises ``MissingServoError`` naming it.
@@ -115,7 +149,11 @@ class ServoBus:
         """Write one register and wait for its status; raises ``BusError`` on failure."""
         fn = {1: self.packet.write1ByteTxRx, 2: self.packet.write2ByteTxRx,
               4: self.packet.write4ByteTxRx}[size]
-        result, error = fn(self.port, dxl_id, address, value)
+        for _ in range(WRITE_TRIES):     # a lost or corrupt status: the write is sent again
+            result, error = fn(self.port, dxl_id, address, value)
+            if result == sdk.COMM_SUCCESS:
+                break
+            self.port.clearPort()
         if result != sdk.COMM_SUCCESS:
             raise BusError(f"servo ID {dxl_id}: write of address {address} failed: "
                            f"{self.packet.getTxRxResult(result)}")
@@ -219,13 +257,25 @@ class ServoBus:
         return value
 
     # -- shutdown -------------------------------------------------------------------
-    def torque_off(self, ids: list[int]) -> list[int]:
-        """Torque Enable = 0 on every servo, each confirmed; returns the IDs that failed."""
+    def torque_off(self, ids: list[int], tries: int = TORQUE_OFF_TRIES,
+                   patient: bool = True) -> list[int]:
+        """Torque Enable = 0 on every servo, each confirmed (a lost status is tried again,
+        ``tries`` in all; ``patient`` False: the SDK's timeout, no margin); returns the
+        IDs that failed."""
         failed = []
-        for i in ids:
-            result, _ = self.packet.write1ByteTxRx(self.port, i, ADDR_TORQUE_ENABLE, 0)
-            if result != sdk.COMM_SUCCESS:
-                failed.append(i)
+        if not patient:
+            self.port.margin_ms = 0.0
+        try:
+            for i in ids:
+                for _ in range(tries):
+                    result, _ = self.packet.write1ByteTxRx(self.port, i, ADDR_TORQUE_ENABLE, 0)
+                    if result == sdk.COMM_SUCCESS:
+                        break
+                    self.port.clearPort()
+                else:
+                    failed.append(i)
+        finally:
+            self.port.margin_ms = CONFIRM_MARGIN_MS
         return failed
 
     def close(self) -> None:
