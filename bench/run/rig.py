@@ -80,7 +80,8 @@ class Rig:
     def __init__(self, robot: str, terrain: str, clock: Clock, *, seed: int = 0,
                  start: tuple[float, float, float] | None = None, ahead: float = 0.0,
                  transport: str = "pty://", timing: str = "wire", ignore_baud: bool = False,
-                 rt_priority: int = 0, physics: PhysicsSettings | None = None):
+                 rt_priority: int = 0, physics: PhysicsSettings | None = None,
+                 reaper: Any = None):
         self.clock = clock
         self.robot_name = robot
         self.robot = load_robot(robot)
@@ -106,6 +107,9 @@ class Rig:
         else:
             self.bus = BusProcess(robot, transport, timing=timing, ignore_baud=ignore_baud,
                                   rt_priority=rt_priority, extra_args=clock.bus_process_args())
+        if reaper is not None:      # before the world's seconds of building: a kill then
+            for path, target in self.leftovers():          # must not leave the link
+                reaper.remove(path) if target is None else reaper.remove_link(path, target)
         try:
             rng = np.random.default_rng(seed)
             if start is not None:

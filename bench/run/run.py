@@ -94,12 +94,17 @@ class Run:
         self.clock: Clock = parse_clock(cfg.clock, realtime=cfg.realtime, cpu_scale=cfg.cpu_scale,
                                         serve=not cfg.wait_for_firmware,
                                         watchdog_s=cfg.watchdog_s)
-        rig = self.rig = Rig(
-            cfg.robot, cfg.terrain, self.clock, seed=cfg.seed, start=cfg.start,
-            ahead=cfg.distance or 0.0, transport=cfg.transport, timing=cfg.timing,
-            ignore_baud=cfg.ignore_baud,
-            rt_priority=cfg.rt_priority + 1 if cfg.rt_priority else 0,
-            physics=physics_settings(cfg.physics_rate, cfg.friction))
+        self.reaper = Reaper()      # first: whatever the rig makes, a kill must not leave
+        try:
+            rig = self.rig = Rig(
+                cfg.robot, cfg.terrain, self.clock, seed=cfg.seed, start=cfg.start,
+                ahead=cfg.distance or 0.0, transport=cfg.transport, timing=cfg.timing,
+                ignore_baud=cfg.ignore_baud,
+                rt_priority=cfg.rt_priority + 1 if cfg.rt_priority else 0,
+                physics=physics_settings(cfg.physics_rate, cfg.friction), reaper=self.reaper)
+        except BaseException:
+            self.reaper.done()
+            raise
         try:
             self.fault_script = None
             if cfg.faults is not None:   # its targets checked on this robot, nothing written yet
@@ -141,6 +146,7 @@ class Run:
                       fault_seed=self._fault_seed())
         except BaseException:
             rig.close()
+            self.reaper.done()
             raise
 
     def _fault_seed(self) -> int:
@@ -291,15 +297,9 @@ class Run:
     def _watch_leftovers(self) -> None:
         """Start the reaper: should this process be killed outright, it stops the
         firmware and removes the clock's channel and the pty link."""
-        self.reaper = Reaper()
         self.reaper.remove(self.rd.reserve)
         for path in self.clock.leftovers():
             self.reaper.remove(path)
-        for path, target in self.rig.leftovers():
-            if target is None:
-                self.reaper.remove(path)
-            else:
-                self.reaper.remove_link(path, target)
 
     def _on_signal(self, signum, frame) -> None:
         self.stop = Stop(StopReason.INTERRUPTED, self.rig.world.time)
