@@ -292,6 +292,19 @@ def test_contact_hub():
     assert [int.from_bytes(data[4 + 2 * k:6 + 2 * k], "little") for k in range(4)] == [1, 1, 0, 7]
     assert hub.write(128, b"\x00" * 4) == ErrorCode.ACCESS
     assert hub.write(9, b"\x00") == 0                                     # no torque lock
+    # the 5th foot is not wired: its Touchdown Count reads 0, not its count or -1
+    assert hub.read(140, 2) == (0, b"\x00\x00")
+
+
+def test_a_contact_hub_takes_up_to_32_feet_and_counts_the_32nd():
+    with pytest.raises(ValueError, match="32 feet"):
+        ContactHubDevice(Clock(), feet=33)
+    hub = ContactHubDevice(Clock(), feet=32)
+    hub.state_source = lambda: ContactState(mask=(1 << 32) - 1, touchdowns=tuple(range(1, 33)))
+    err, data = hub.read(128, 4 + 64)
+    assert err == 0 and int.from_bytes(data[:4], "little") == (1 << 32) - 1
+    assert [int.from_bytes(data[4 + 2 * k:6 + 2 * k], "little") for k in range(32)] == \
+        list(range(1, 33))
 
 
 # -- bus spec ---------------------------------------------------------------------------
