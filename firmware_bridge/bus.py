@@ -86,6 +86,7 @@ class Bus:
         self._last_tick = -float("inf")
         self.wake_lead = wake_lead
         self.latency = ReplyLatency()   # how late each request's replies went out
+        self._session = getattr(transport, "session", 0)   # a stand-in may have none
         self.faults = None              # a ``bus_faults.BusFaults`` when faults are scripted
 
     @property
@@ -114,6 +115,13 @@ class Bus:
     def service(self, now: float) -> None:
         """One non-blocking cycle at monotonic time ``now`` (see the module docstring)."""
         data = self.transport.read_available()
+        session = getattr(self.transport, "session", 0)
+        if session != self._session:
+            # a new client replaced the old one (TCP): the replies still queued for the
+            # old one are not the new one's
+            self._session = session
+            self.scheduler.clear()
+            self.latency.forget()
         if data:
             self.requests += 1
             self.bytes_in += len(data)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import select
 import time
+from array import array
 from pathlib import Path
 from typing import Any, Callable
 
@@ -54,7 +55,7 @@ class ScaledClock(Clock):
         self.overrun_s, self.max_lag_s = overrun_s, max_lag_s
         self.channel: Channel | None = None
         self.pacer: Pacer | None = None
-        self._late: list[float] = []
+        self._late = array("d")   # every step's lateness, s: 8 bytes a step for the run
         self._attach_files: list[Path] = []
         self._events: list[dict[str, Any]] = []
         self._next_behind = float("-inf")
@@ -71,6 +72,9 @@ class ScaledClock(Clock):
         return [f"the firmware's clock must run at {self.k:g} x: start it with",
                 "  merbench attach -- YOUR_FIRMWARE ... {port}",
                 f"(attach file: {self._attach_files[0]})"]
+
+    def leftovers(self) -> list[Path]:
+        return [self.channel.path] if self.channel is not None else []
 
     def firmware_env(self) -> dict[str, str]:
         return self.channel.env()
