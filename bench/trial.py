@@ -67,9 +67,16 @@ class DirectBus(bus_client.ServoBus):
         self._goal = bus_client.ADDR_GOAL_POSITION
         self._present = bus_client.ADDR_PRESENT_POSITION
 
-    def ping(self, dxl_id: int) -> int | None:
+    def ping(self, dxl_id: int, tries: int = 1, patient: bool = True) -> int | None:
         dev = self.devices.get(dxl_id)
         return None if dev is None else dev.table.get("Model Number")
+
+    def reboot(self, dxl_id: int) -> bool:
+        self.devices[dxl_id].reboot()
+        return True
+
+    def hardware_errors(self, ids: tuple[int, ...], fast: bool = False) -> dict[int, int]:
+        return {i: self.read(i, bus_client.ADDR_HARDWARE_ERROR, 1) for i in ids}
 
     def write(self, dxl_id: int, address: int, size: int, value: int) -> None:
         err = self.devices[dxl_id].write(address, int(value).to_bytes(size, "little", signed=value < 0))
@@ -94,7 +101,7 @@ class DirectBus(bus_client.ServoBus):
     def read_contacts(self, hub_id: int, address: int, size: int) -> int:
         return int.from_bytes(self.devices[hub_id].read(address, size)[1], "little")
 
-    def torque_off(self, ids: list[int]) -> list[int]:
+    def torque_off(self, ids: list[int], tries: int = 1, patient: bool = True) -> list[int]:
         for i in ids:
             self.devices[i].write(bus_client.ADDR_TORQUE_ENABLE, b"\x00")
         return []

@@ -176,3 +176,21 @@ def test_diagnostics_on_flat_ground(tmp_path):
     assert d.tracking_rms()["shoulder_2_L"] < math.radians(5)
     d.save(tmp_path / "d.npz")
     assert set(np.load(tmp_path / "d.npz").files) >= {"normal", "slip", "clearance"}
+
+
+def test_direct_bus_overrides_every_transfer_of_the_firmwares_bus():
+    # A ServoBus method that talks to the port and is not overridden would reach for a
+    # port the in-process bus does not have, in the middle of a trial.
+    import inspect
+
+    from firmware.mer_gait import bus_client
+
+    base = bus_client.ServoBus
+    for name, fn in inspect.getmembers(base, inspect.isfunction):
+        if name.startswith("_") or not any(w in inspect.getsource(fn)
+                                           for w in ("self.port.", "self.packet.", "sdk.")):
+            continue
+        mine = DirectBus.__dict__.get(name)
+        assert mine is not None, f"DirectBus does not override ServoBus.{name}"
+        assert (list(inspect.signature(mine).parameters)
+                == list(inspect.signature(fn).parameters)), name
