@@ -356,6 +356,13 @@ class TapRun:
         m.finish()
         if self.decode is not None:
             self.decode.flush()
+        # the recording stops before the run's end is taken: no row lies past it
+        mocap = None
+        if self.natnet is not None:
+            try:
+                mocap = self.natnet.close()
+            except Exception as e:   # a failing recorder does not fail the run
+                mocap = {"error": f"{type(e).__name__}: {e}"}
         t_end = time.monotonic() - self.t0
         self.capture.close()
         if self.cfg.progress and not cfg.decode and sys.stderr.isatty():
@@ -398,11 +405,8 @@ class TapRun:
             "events": dict(rd.events.counts),
             "outcome": OUTCOME[code], "outcome_why": why, "exit_code": int(code),
         }
-        if self.natnet is not None:
-            try:
-                summary["mocap"] = self.natnet.close()
-            except Exception as e:   # nor the mocap
-                summary["mocap"] = {"error": f"{type(e).__name__}: {e}"}
+        if mocap is not None:
+            summary["mocap"] = mocap
         if self.twin is not None:
             if cfg.progress:
                 print("waiting for the twin to catch up with the real run...", file=sys.stderr,
