@@ -75,8 +75,9 @@ class DirectBus(bus_client.ServoBus):
         self.devices[dxl_id].reboot()
         return True
 
-    def hardware_errors(self, ids: tuple[int, ...], fast: bool = False) -> dict[int, int]:
-        return {i: self.read(i, bus_client.ADDR_HARDWARE_ERROR, 1) for i in ids}
+    def group_read(self, ids: tuple[int, ...], address: int, size: int,
+                   fast: bool = False) -> dict[int, int]:
+        return {i: self.read(i, address, size) for i in ids}
 
     def write(self, dxl_id: int, address: int, size: int, value: int) -> None:
         err = self.devices[dxl_id].write(address, int(value).to_bytes(size, "little", signed=value < 0))
@@ -200,6 +201,7 @@ class TrialResult:
         coast: with ``freeze_s``, the forward travel (m) of the modules' mean position
             after every joint froze; NaN otherwise.
         diagnostics: ``bench.diagnostics.Diagnostics`` when asked for, else None.
+        firmware_log: what the firmware's controller printed (its ``fault:`` lines too).
     """
 
     robot: str
@@ -221,10 +223,11 @@ class TrialResult:
     wall_time: float
     coast: float = float("nan")
     diagnostics: object = None
+    firmware_log: str = ""
 
     def row(self) -> dict:
         """A flat dict for a table (per-period lists as ';'-joined text)."""
-        d = {k: v for k, v in asdict(self).items() if k != "diagnostics"}
+        d = {k: v for k, v in asdict(self).items() if k not in ("diagnostics", "firmware_log")}
         d["start_x"], d["start_y"], d["start_yaw"] = d.pop("start")
         d["duty_hat"] = ";".join(f"{v:.4f}" for v in self.duty_hat)
         d["a_pitch"] = ";".join(f"{v:.4f}" for v in self.a_pitch)
@@ -332,7 +335,8 @@ def _drive(spec, robot, field_, cfg, world, start, on_step, wall0,
             if state["stop"]:
                 ctl.request_stop()
 
-    ctl = Controller(cfg, bus, mode=spec.mode, cycles=spec.cycles, out=io.StringIO(),
+    log = io.StringIO()
+    ctl = Controller(cfg, bus, mode=spec.mode, cycles=spec.cycles, out=log,
                      clock=world.clock, sleep=sleep)
     ctl.start()
     ctl.ease_in()
@@ -373,7 +377,8 @@ def _drive(spec, robot, field_, cfg, world, start, on_step, wall0,
         duty_factor=duty, duty_hat=tuple(r.duty_hat for r in periods),
         a_pitch=tuple(r.a_pitch_next for r in periods), body_length=robot.body_length,
         wall_time=time.perf_counter() - wall0, coast=coast,
-        diagnostics=diag.finish(cfg, robot) if diag is not None else None)
+        diagnostics=diag.finish(cfg, robot) if diag is not None else None,
+        firmware_log=log.getvalue())
     return result
 
 

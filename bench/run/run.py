@@ -54,6 +54,9 @@ from .stops import Stop, StopReason, StopRules
 from .summary import RunSummary
 
 SHUTDOWN_GRACE_S = 3.0      # SIGTERM to SIGKILL of the firmware at the end, s
+# After a firmware crash the world runs on this long (s of sim time), so the summary says
+# what its servos do with no control loop: stopped by their Bus Watchdog, or still driving
+AFTERMATH_S = 1.0
 
 
 @dataclass
@@ -376,7 +379,10 @@ class Run:
         if fw is None:
             return None
         if fw.poll() is not None:
-            return fw.stop()
+            code = fw.stop()
+            if code != 0:
+                self._aftermath()
+            return code
         if self.stop is not None and self.stop.reason is StopReason.DISK_FULL:
             # no more steps (their logs have nowhere to go): stop it off the clock
             self.rd.events.emit("firmware_stop", reason=self.stop.reason.value)
@@ -397,6 +403,15 @@ class Run:
         self.rd.events.emit("firmware_exit" if code == 0 else "firmware_crash", code=code,
                             how=describe_exit(code), during="shutdown")
         return code
+
+    def _aftermath(self) -> None:
+        """The firmware crashed: the world and the bus run on ``AFTERMATH_S`` of sim time."""
+        until = self.rig.world.time + AFTERMATH_S
+        self.rd.events.emit("aftermath", until_s=round(until, 4))
+        try:
+            self.loop.run(lambda: self.rig.world.time >= until - 1e-9)
+        except Exception as e:  # keep going: the run must still end
+            self.rd.events.emit("error", where="aftermath", message=str(e))
 
     def _finish(self) -> dict[str, Any]:
         rig = self.rig
@@ -445,6 +460,10 @@ class Run:
         # left powered with no control loop? (the firmware has stopped by now)
         parts["torque_on_at_end"] = [sid for sid, j in zip(w.servo_ids, w.joint_names)
                                      if w.servo_state(j).torque_enabled]
+        # ... of those, the ones their Bus Watchdog stopped (holding still, goals refused)
+        parts["watchdog_stopped_at_end"] = [
+            sid for k, sid in enumerate(w.servo_ids)
+            if sid in parts["torque_on_at_end"] and rig.watchdog_expired(k)]
         totals = {k: bus_final[k] for k in ("requests", "replies", "errors") if k in bus_final} \
             or counts
         s = RunSummary(

@@ -20,6 +20,11 @@ from .errors import BusError, MissingServoError, PortError
 ADDR_OPERATING_MODE = 11        # EEPROM, 1 byte; written only with torque off
 ADDR_TORQUE_ENABLE = 64         # 1 byte
 ADDR_HARDWARE_ERROR = 70        # 1 byte, read-only
+ADDR_BUS_WATCHDOG = 98          # 1 byte, RAM: 1..127 x 20 ms, 0 off (and clears), -1 expired
+ADDR_PRESENT_INPUT_VOLTAGE = 144  # 2 bytes, 0.1 V
+BUS_WATCHDOG_UNIT_S = 0.02
+WATCHDOG_EXPIRED = 0xFF         # the register's -1
+VOLTAGE_UNIT = 0.1              # V per unit of Present Input Voltage
 # Pings per device at start-up before it counts as missing: the SDK waits ~34 ms for a
 # status (its USB latency budget), which a busy host or a slow adapter can overrun once.
 PING_TRIES = 3
@@ -109,16 +114,17 @@ class ServoBus:
         result, _ = self.packet.reboot(self.port, dxl_id)
         return result == sdk.COMM_SUCCESS
 
-    def hardware_errors(self, ids: tuple[int, ...], fast: bool = False) -> dict[int, int] | None:
-        """Hardware Error Status of ``ids`` by one Sync Read (or Fast Sync Read: one status
-        packet, about 2 ms for 34 servos at 1 Mbps), or None when it failed."""
-        reader = sdk.GroupSyncRead(self.port, self.packet, ADDR_HARDWARE_ERROR, 1)
+    def group_read(self, ids: tuple[int, ...], address: int, size: int,
+                   fast: bool = False) -> dict[int, int] | None:
+        """One register of every servo in ``ids`` by one Sync Read (or Fast Sync Read: one
+        status packet), with the SDK's own timeout; None when it failed (counted)."""
+        reader = sdk.GroupSyncRead(self.port, self.packet, address, size)
         for i in ids:
             reader.addParam(i)
         self.port.margin_ms = 0.0
         try:
             result = reader.fastSyncRead() if fast else reader.txRxPacket()
-        except (IndexError, ValueError):     # the SDK's unchecked fast-read reply (above)
+        except (IndexError, ValueError):     # the SDK's unchecked fast-read reply (below)
             result = sdk.COMM_RX_CORRUPT
         finally:
             self.port.margin_ms = CONFIRM_MARGIN_MS
@@ -126,7 +132,21 @@ class ServoBus:
             self.errors += 1
             self.port.clearPort()
             return None
-        return {i: reader.getData(i, ADDR_HARDWARE_ERROR, 1) for i in ids}
+        return {i: reader.getData(i, address, size) for i in ids}
+
+    def hardware_errors(self, ids: tuple[int, ...], fast: bool = False) -> dict[int, int] | None:
+        """Hardware Error Status of ``ids`` by one Sync Read (or Fast Sync Read: about 2 ms
+        for 34 servos at 1 Mbps), or None when it failed."""
+        return self.group_read(ids, ADDR_HARDWARE_ERROR, 1, fast)
+
+    def bus_watchdogs(self, ids: tuple[int, ...], fast: bool = False) -> dict[int, int] | None:
+        """Bus Watchdog of ``ids`` (``WATCHDOG_EXPIRED`` where it expired), or None."""
+        return self.group_read(ids, ADDR_BUS_WATCHDOG, 1, fast)
+
+    def input_voltages(self, ids: tuple[int, ...], fast: bool = False) -> dict[int, float] | None:
+        """Present Input Voltage (V) of ``ids``, or None when the read failed."""
+        raw = self.group_read(ids, ADDR_PRESENT_INPUT_VOLTAGE, 2, fast)
+        return None if raw is None else {i: v * VOLTAGE_UNIT for i, v in raw.items()}
 
     def require(self, ids: list[int], name_of=lambda i: "") -> dict[int, int]:
         """Ping every ID; the first silent one raises ``MissingServoError`` naming it.
@@ -173,11 +193,15 @@ class ServoBus:
 
     def configure(self, ids: list[int], profile_velocity: float,
                   profile_acceleration: float,
-                  position_gains: dict[int, tuple[int, int, int]] | None = None) -> None:
-        """Torque off, Position Control Mode, profiles (rad/s, rad/s^2), torque on.
+                  position_gains: dict[int, tuple[int, int, int]] | None = None,
+                  watchdog_s: float = 0.0) -> None:
+        """Torque off, Position Control Mode, profiles (rad/s, rad/s^2), Bus Watchdog,
+        torque on.
 
         ``position_gains`` maps a servo ID to its Position (P, I, D) Gain, the control
         table's integers (80, 82, 84); servos not in it keep the gains they have.
+        ``watchdog_s`` (s, 0 = off) arms each servo's Bus Watchdog; it is first written 0,
+        which clears one a killed predecessor left expired (goal writes refused).
         """
         vel = round(profile_velocity / PROFILE_VELOCITY_UNIT)
         acc = round(profile_acceleration / PROFILE_ACCELERATION_UNIT)
@@ -192,8 +216,27 @@ class ServoBus:
                 self.write(i, ADDR_POSITION_P_GAIN, 2, kp)
                 self.write(i, ADDR_POSITION_I_GAIN, 2, ki)
                 self.write(i, ADDR_POSITION_D_GAIN, 2, kd)
+            self.arm_watchdog(i, watchdog_s)
         for i in ids:
             self.write(i, ADDR_TORQUE_ENABLE, 1, 1)
+
+    def arm_watchdog(self, dxl_id: int, watchdog_s: float) -> None:
+        """Bus Watchdog := 0 (off; clears an expired one), then ``watchdog_s`` (s, 0 = off)."""
+        self.write(dxl_id, ADDR_BUS_WATCHDOG, 1, 0)
+        units = round(watchdog_s / BUS_WATCHDOG_UNIT_S)
+        if units:
+            self.write(dxl_id, ADDR_BUS_WATCHDOG, 1, units)
+
+    def rearm_watchdog(self, dxl_id: int, watchdog_s: float, profile_velocity: float,
+                       profile_acceleration: float) -> None:
+        """A servo whose Bus Watchdog expired: cleared, its profiles (which the expiry set
+        to 0) written again, and armed again; goals are accepted from the next write."""
+        self.write(dxl_id, ADDR_BUS_WATCHDOG, 1, 0)
+        self.write(dxl_id, ADDR_PROFILE_ACCELERATION, 4,
+                   round(profile_acceleration / PROFILE_ACCELERATION_UNIT))
+        self.write(dxl_id, ADDR_PROFILE_VELOCITY, 4,
+                   round(profile_velocity / PROFILE_VELOCITY_UNIT))
+        self.arm_watchdog(dxl_id, watchdog_s)
 
     def hardware_error(self, dxl_id: int) -> int:
         """Hardware Error Status of one servo (0 = none)."""

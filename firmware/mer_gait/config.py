@@ -82,6 +82,14 @@ class FirmwareConfig:
         on_dead_servo: "walk_on" (without it) or "stop" (torque off, exit 6).
         reboot_latched: reboot a servo whose Shutdown switched its torque off.
         health_check: read every servo's Hardware Error Status once a period.
+        bus_watchdog_s: each servo's Bus Watchdog (s, a multiple of 20 ms; 0 = off): a
+            servo that hears no instruction packet for longer stops where it is.
+        encoder_jump: a Present Position that moves this far (rad) off its motion in
+            one tick is named an encoder slip (0 = no check).
+        weak_ratio: a leg servo whose mean tracking error over a period is this many
+            times its group's (shoulders, lifts) median is named weak (0 = no check).
+        supply_sag: the servos' median Present Input Voltage under this fraction of the
+            start-up value is named a supply sag (0 = no check).
     """
 
     yaw_ids: tuple[int, ...]
@@ -114,6 +122,10 @@ class FirmwareConfig:
     on_dead_servo: str = "walk_on"
     reboot_latched: bool = False
     health_check: bool = True
+    bus_watchdog_s: float = 0.1
+    encoder_jump: float = 0.2
+    weak_ratio: float = 1.5
+    supply_sag: float = 0.85
     source: str = field(default="<defaults>", compare=False)
 
     def zero_of(self, dxl_id: int) -> int:
@@ -319,6 +331,10 @@ def _build(data: dict, source: str) -> FirmwareConfig:
         on_dead_servo=faults.choice("on_dead_servo", "walk_on", ON_DEAD_SERVO),
         reboot_latched=faults.boolean("reboot_latched", False),
         health_check=faults.boolean("health_check", True),
+        bus_watchdog_s=faults.number("bus_watchdog_s", 0.1, 0.0, 2.54),
+        encoder_jump=faults.number("encoder_jump", 0.2, 0.0, math.pi, angle=True),
+        weak_ratio=faults.number("weak_ratio", 1.5, 0.0, 100.0),
+        supply_sag=faults.number("supply_sag", 0.85, 0.0, 1.0),
         source=source,
     )
     for table in t.values():
@@ -378,5 +394,15 @@ def _check(cfg: FirmwareConfig, source: str) -> None:
     if not (math.isfinite(cfg.gait.spatial_period) and 0 < cfg.gait.spatial_period <= 10):
         raise ConfigError(f"{source}: gait.spatial_period: must be in (0, 10], got "
                           f"{cfg.gait.spatial_period:g}")
+    units = cfg.bus_watchdog_s / 0.02
+    if abs(units - round(units)) > 1e-6:
+        raise ConfigError(f"{source}: faults.bus_watchdog_s: must be a multiple of 0.02 s "
+                          f"(the servo's unit), got {cfg.bus_watchdog_s:g}")
+    if 0 < cfg.bus_watchdog_s < 3 / cfg.rate_hz:
+        raise ConfigError(f"{source}: faults.bus_watchdog_s: {cfg.bus_watchdog_s:g} s is under "
+                          "three control ticks (every servo would stop)")
+    if 0 < cfg.weak_ratio <= 1:
+        raise ConfigError(f"{source}: faults.weak_ratio: must be 0 (off) or above 1, got "
+                          f"{cfg.weak_ratio:g}")
     if cfg.period_s * cfg.rate_hz < 4:
         raise ConfigError(f"{source}: gait.period_s: {cfg.period_s} s is under 4 control ticks")

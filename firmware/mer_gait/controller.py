@@ -18,7 +18,7 @@ from typing import Any, Callable, Iterator, TextIO
 import numpy as np
 
 from .adaptation import DutyFactorMeter, siso_amplitude
-from .bus_client import ADDR_TORQUE_ENABLE, RAD_PER_PULSE, ServoBus
+from .bus_client import ADDR_TORQUE_ENABLE, RAD_PER_PULSE, WATCHDOG_EXPIRED, ServoBus
 from .config import FirmwareConfig
 from .errors import BusError, ServoFaultError, WrongModelError
 from .gait import Posture, posture
@@ -26,6 +26,8 @@ from .telemetry import Telemetry
 
 MODES = ("open", "siso")
 MIN_TICKS_STUCK = 20    # ticks of a period before a contact bit that never changed is said
+SUPPLY_EVERY = 25       # ticks between reads of the servos' Present Input Voltage
+WEAK_MARGIN = 0.03      # rad: a weak servo's mean tracking error also exceeds its group's by this
 
 
 @dataclass
@@ -113,6 +115,20 @@ class Controller:
         self._health_in: int | None = None     # ticks to a health check tried again
         self._errors_said = self._retried_said = 0
         self.stuck_feet: set[int] = set()
+        # the firmware's own checks on what it reads: goals sent this tick, the start-up
+        # supply voltage, each servo's last position (raw, time, rad/s), tracking error
+        self._goals: dict[int, int] = {}
+        self.v_ref: dict[int, float] = {}
+        self.sagging = False
+        self._last_read: dict[int, tuple[int, float, float | None]] = {}
+        self._index = {i: k for k, i in enumerate(ids)}
+        self._err_sum = np.zeros(len(ids))
+        self._err_n = np.zeros(len(ids), dtype=int)
+        self.weak: set[int] = set()
+        # the legs' servos, each group alike in its task (a body joint's load depends on
+        # its place along the body: the middle yaw joints lag more, by design)
+        self._groups = (("shoulder", cfg.shoulder_ids), ("lift", cfg.lift_ids))
+        self._ticks = 0
         self._sign = np.array([-1 if i in cfg.reversed_ids else 1 for i in ids])
         self._zero = np.array([cfg.zero_of(i) for i in ids])
 
@@ -148,10 +164,16 @@ class Controller:
             if err:
                 raise BusError(f"servo ID {i} ({cfg.joint_name(i)}) reports Hardware Error "
                                f"Status 0x{err:02x}; reboot it before running")
+        if cfg.supply_sag > 0:
+            for _ in range(3):
+                volts = self.bus.input_voltages(cfg.servo_ids, cfg.fast_sync_read)
+                if volts:
+                    self.v_ref = {i: v for i, v in volts.items() if v > 0}
+                    break
         self._torque_touched = True
         lift_gains = {i: cfg.lift_position_gains for i in cfg.lift_ids}
         self.bus.configure(list(cfg.servo_ids), cfg.profile_velocity, cfg.profile_acceleration,
-                           position_gains=lift_gains)
+                           position_gains=lift_gains, watchdog_s=cfg.bus_watchdog_s)
         return models
 
     def ease_in(self) -> None:
@@ -205,8 +227,9 @@ class Controller:
     def _tick(self, p: Posture, meter: DutyFactorMeter) -> None:
         cfg = self.cfg
         ok = True
+        self._goals = self.goals_of(p)
         try:
-            self.bus.write_goals(self.goals_of(p))
+            self.bus.write_goals(self._goals)
         except BusError:
             ok = False
         present = self._read(lambda: self.bus.read_positions(self.live, cfg.fast_sync_read))
@@ -216,6 +239,11 @@ class Controller:
         else:
             self.positions = present
             self._positions_failed = 0
+            self._encoder_check(present)
+            self._track(present)
+        self._ticks += 1
+        if self._ticks % SUPPLY_EVERY == 0:
+            self._supply_check()
         if self.hub_ok:
             contacts = self._read(lambda: self.bus.read_contacts(
                 cfg.hub_id, cfg.contact_address, cfg.contact_size))
@@ -266,9 +294,9 @@ class Controller:
         cfg = self.cfg
         # only the devices whose reads failed; a device is silent after three pings
         servos = self.live if self._positions_failed >= cfg.dead_after_ticks else ()
-        silent = [i for i in servos if self.bus.ping(i, tries=3, patient=False) is None]
+        silent = [i for i in servos if self._ping(i, 3) is None]
         hub_silent = (self.hub_ok and self._contacts_failed >= cfg.dead_after_ticks
-                      and self.bus.ping(cfg.hub_id, tries=3, patient=False) is None)
+                      and self._ping(cfg.hub_id, 3) is None)
         if silent and len(silent) == len(self.live):
             return False          # nothing answers: no robot to walk (max_failed_ticks says so)
         for i in silent:
@@ -293,7 +321,7 @@ class Controller:
         """Once a second: is a device named silent back (power back: it restarted)?"""
         cfg = self.cfg
         for i in list(self.dead):
-            if self.bus.ping(i, tries=1, patient=False) is None:
+            if self._ping(i, 1) is None:
                 continue
             try:
                 self._configure(i)
@@ -303,15 +331,141 @@ class Controller:
             self.live = tuple(j for j in self._ids if j not in self.dead)
             self.fault(f"servo ID {i} ({cfg.joint_name(i)}) answers again: re-configured, "
                        "back in the gait")
-        if not self.hub_ok and self.bus.ping(cfg.hub_id, tries=1, patient=False) is not None:
+        if not self.hub_ok and self._ping(cfg.hub_id, 1) is not None:
             self.hub_ok = True
             self.fault(f"hub ID {cfg.hub_id} answers again: foot contacts back")
+
+    def _ping(self, i: int, tries: int) -> int | None:
+        """Ping a device of the running robot (the SDK's timeout, about 34 ms a try); after
+        each silent try the last goals go out again, so that waiting on one silent device
+        does not let the others' Bus Watchdogs expire."""
+        for _ in range(tries):
+            model = self.bus.ping(i, tries=1, patient=False)
+            if model is not None:
+                return model
+            if self._goals and self.cfg.bus_watchdog_s > 0:
+                try:
+                    self.bus.write_goals(self._goals)
+                except BusError:
+                    pass
+        return None
 
     def _configure(self, i: int) -> None:
         cfg = self.cfg
         gains = {i: cfg.lift_position_gains} if i in cfg.lift_ids else None
         self.bus.configure([i], cfg.profile_velocity, cfg.profile_acceleration,
-                           position_gains=gains)
+                           position_gains=gains, watchdog_s=cfg.bus_watchdog_s)
+        # a restarted servo: its motion and tracking so far say nothing of it now
+        self._last_read.pop(i, None)
+        k = self._index[i]
+        self._err_sum[k], self._err_n[k] = 0.0, 0
+
+    # -- checks on what the firmware reads ---------------------------------------------
+    def _encoder_check(self, present: dict[int, int]) -> None:
+        """A Present Position that leaves its motion (extrapolated from the last tick) by
+        more than ``encoder_jump`` in one tick: no motor turns that fast, so the encoder
+        slipped. Named once a servo, and its zero moved by the jump, so that the joint
+        goes back where the gait wants it."""
+        thr = self.cfg.encoder_jump
+        if thr <= 0:
+            return
+        now = self.clock()
+        for i, raw in present.items():
+            last = self._last_read.get(i)
+            self._last_read[i] = (raw, now, None)
+            if last is None:
+                continue
+            raw0, t0, v0 = last
+            dt = now - t0
+            if not 0 < dt <= 1.5 * self.dt:       # a missed read: the motion is unknown
+                continue
+            v = (raw - raw0) * RAD_PER_PULSE / dt
+            self._last_read[i] = (raw, now, v)
+            if v0 is None:
+                continue
+            jump = (v - v0) * dt
+            if abs(jump) <= thr:
+                continue
+            self._last_read[i] = (raw, now, v0)   # the motion goes on as before the jump
+            k = self._index[i]
+            self._zero[k] += round(jump / RAD_PER_PULSE)
+            self.fault(f"servo ID {i} ({self.cfg.joint_name(i)}): Present Position jumped "
+                       f"{math.degrees(jump):+.1f} deg in one tick (faster than the motor "
+                       "turns): encoder slip, its zero moved by as much")
+
+    def _track(self, present: dict[int, int]) -> None:
+        """Add this tick's |Present - Goal Position| of every servo read (rad)."""
+        goals, idx = self._goals, self._index
+        for i, raw in present.items():
+            k = idx[i]
+            self._err_sum[k] += abs(raw - goals[i]) * RAD_PER_PULSE
+            self._err_n[k] += 1
+
+    def _tracking_check(self, index: int) -> None:
+        """Once a period: a servo whose mean tracking error is ``weak_ratio`` times its
+        group's median (and ``WEAK_MARGIN`` above it) is named weak (once): the gait asks
+        the same of every shoulder, and of every lift, so one that lags far behind the
+        others lacks torque (a worn gear train, a torque limit cut, a stall)."""
+        ratio = self.cfg.weak_ratio
+        n, total = self._err_n, self._err_sum
+        if ratio > 0:
+            for group, ids in self._groups:
+                ks = [self._index[i] for i in ids if n[self._index[i]] >= MIN_TICKS_STUCK
+                      and i not in self.dead and i not in self.latched]
+                if len(ks) < 3:
+                    continue
+                mean = {k: total[k] / n[k] for k in ks}
+                med = float(np.median(list(mean.values())))
+                for k, e in mean.items():
+                    i = self._ids[k]
+                    if i not in self.weak and e > ratio * med and e - med > WEAK_MARGIN:
+                        self.weak.add(i)
+                        self.fault(f"servo ID {i} ({self.cfg.joint_name(i)}) tracks its goal "
+                                   f"{e / med:.1f}x worse than the other {group} servos "
+                                   f"(mean error {e:.3f} rad against {med:.3f}) in period "
+                                   f"{index}: a weak or stalled joint")
+        total[:] = 0.0
+        n[:] = 0
+
+    def _supply_check(self) -> None:
+        """Every ``SUPPLY_EVERY`` ticks: each servo's Present Input Voltage over its
+        start-up value (servo models may sit on different rails), and the median of those;
+        under ``supply_sag`` the supply is named sagging (the motors slower and weaker),
+        and named back once halfway back above."""
+        frac = self.cfg.supply_sag
+        ids = tuple(i for i in self.live if i in self.v_ref)
+        if frac <= 0 or not ids:
+            return
+        volts = self.bus.input_voltages(ids, self.cfg.fast_sync_read)
+        if not volts:
+            return
+        r = float(np.median([v / self.v_ref[i] for i, v in volts.items()]))
+        if not self.sagging and r < frac:
+            self.sagging = True
+            self.fault(f"supply at {100 * r:.0f} % of its start-up voltage (median of "
+                       f"{len(volts)} servos): sagging, the servos slower and weaker")
+        elif self.sagging and r >= (1 + frac) / 2:
+            self.sagging = False
+            self.fault(f"supply back at {100 * r:.0f} % of its start-up voltage")
+
+    def _watchdog_check(self) -> None:
+        """Once a period: a servo whose Bus Watchdog expired (a stall of this program, or
+        packets lost, for longer than ``bus_watchdog_s``) stopped and refuses goals until
+        it is cleared: cleared, its profiles written again, re-armed, named."""
+        cfg = self.cfg
+        if cfg.bus_watchdog_s <= 0 or not self.live:
+            return
+        states = self.bus.bus_watchdogs(self.live, cfg.fast_sync_read)
+        for i, v in (states or {}).items():
+            if v != WATCHDOG_EXPIRED:
+                continue
+            try:
+                self.bus.rearm_watchdog(i, cfg.bus_watchdog_s, cfg.profile_velocity,
+                                        cfg.profile_acceleration)
+            except BusError:
+                continue                          # tried again next period
+            self.fault(f"servo ID {i} ({cfg.joint_name(i)}): its Bus Watchdog expired (no "
+                       f"packet for {1000 * cfg.bus_watchdog_s:.0f} ms), it stopped: re-armed")
 
     def _plausibility(self, index: int, meter: DutyFactorMeter) -> None:
         """Once a period: say the failed transfers, and a foot whose contact bit never
@@ -383,7 +537,9 @@ class Controller:
         self.stats.periods += 1
         if cfg.health_check:
             self._health_check()
+            self._watchdog_check()
             self._plausibility(index, meter)
+        self._tracking_check(index)
         print(f"period {index} d_hat={duty_hat:.4f} A_p={self.a_pitch:.4f} "
               f"ticks={meter.ticks}", file=self.out, flush=True)
         if self.telemetry is not None:

@@ -244,8 +244,8 @@ def test_siso_raises_the_vertical_wave_when_feet_miss_contact_on_rg032(tmp_path)
 
 
 def test_a_killed_firmware_leaves_a_complete_run(tmp_path):
-    # The firmware dies mid-gait (SIGKILL): the run logs the crash and ends cleanly;
-    # the servos hold their last goals (no watchdog was set), as real ones would. On the
+    # The firmware dies mid-gait (SIGKILL): the run logs the crash and ends cleanly
+    # (its Bus Watchdogs stopping the servos: tests/firmware/test_bus_watchdog.py). On the
     # wall clock (the default), killed 4 s of wall time in: the wall clock's smoke test.
     cfg = RunConfig(run_dir=tmp_path / "kill", terrain="flat", start=FLAT_START, progress=False,
                     firmware_mode="open", distance=None, duration=30)

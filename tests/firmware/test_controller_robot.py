@@ -22,6 +22,9 @@ class PingOnlyBus:
     def hardware_error(self, i):
         return 0
 
+    def input_voltages(self, ids, fast=False):
+        return {i: 11.1 for i in ids}
+
     def configure(self, *a, **k):
         self.configured = True
 
