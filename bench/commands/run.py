@@ -74,6 +74,10 @@ def _add_world_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--faults", metavar="FAULTS.toml", default=None,
                    help="apply this fault script: dead servos, bus errors, stuck sensors, lost "
                         "mocap, each at a time, distance, cycle or at random (docs/faults.md)")
+    p.add_argument("--aftermath", type=float, default=0.0, metavar="S",
+                   help="after a firmware crash the world runs on S s of sim time, so the "
+                        "summary says what its servos do with no control loop (stopped by "
+                        "their Bus Watchdog, or still driving); default 0. docs/faults.md")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -125,7 +129,7 @@ def _config(args, **kw):
         mavlink_odometry=args.mavlink_odometry, natnet=args.natnet,
         natnet_multicast=args.natnet_multicast, clock=args.clock,
         cpu_scale=args.cpu_scale, watchdog_s=args.watchdog,
-        faults=Path(args.faults) if args.faults else None, **kw)
+        faults=Path(args.faults) if args.faults else None, aftermath_s=args.aftermath, **kw)
 
 
 def _print_summary(res) -> None:

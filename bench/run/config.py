@@ -59,6 +59,7 @@ class RunConfig:
     cpu_scale: float = 0.0             # lockstep: charge the firmware's CPU time x this
     watchdog_s: float | None = None    # lockstep: wall s a firmware thread may not block
     faults: Path | None = None         # a fault script (bench.faults, docs/faults.md)
+    aftermath_s: float = 0.0           # after a firmware crash, s of sim time the world runs on
 
     def check(self) -> None:
         """Fail on bad input in one line (``MerbenchError``) before anything is built."""
@@ -92,6 +93,8 @@ class RunConfig:
             raise MerbenchError("--natnet-multicast needs --natnet")
         if not self.cpu_scale >= 0:
             raise MerbenchError(f"--cpu-scale {self.cpu_scale:g}: must be 0 or more")
+        if not (self.aftermath_s >= 0 and self.aftermath_s <= 60):
+            raise MerbenchError(f"--aftermath {self.aftermath_s:g}: must be from 0 to 60 s")
         if self.watchdog_s is not None and not self.watchdog_s > 0:
             raise MerbenchError(f"--watchdog {self.watchdog_s:g}: must be more than 0 s")
         clock = parse_clock(self.clock, realtime=self.realtime, cpu_scale=self.cpu_scale,

@@ -54,9 +54,6 @@ from .stops import Stop, StopReason, StopRules
 from .summary import RunSummary
 
 SHUTDOWN_GRACE_S = 3.0      # SIGTERM to SIGKILL of the firmware at the end, s
-# After a firmware crash the world runs on this long (s of sim time), so the summary says
-# what its servos do with no control loop: stopped by their Bus Watchdog, or still driving
-AFTERMATH_S = 1.0
 
 
 @dataclass
@@ -380,7 +377,7 @@ class Run:
             return None
         if fw.poll() is not None:
             code = fw.stop()
-            if code != 0:
+            if code != 0 and self.cfg.aftermath_s > 0:
                 self._aftermath()
             return code
         if self.stop is not None and self.stop.reason is StopReason.DISK_FULL:
@@ -405,8 +402,9 @@ class Run:
         return code
 
     def _aftermath(self) -> None:
-        """The firmware crashed: the world and the bus run on ``AFTERMATH_S`` of sim time."""
-        until = self.rig.world.time + AFTERMATH_S
+        """The firmware crashed: the world and the bus run on ``aftermath_s`` of sim time,
+        so the summary says what its servos do with no control loop."""
+        until = self.rig.world.time + self.cfg.aftermath_s
         self.rd.events.emit("aftermath", until_s=round(until, 4))
         try:
             self.loop.run(lambda: self.rig.world.time >= until - 1e-9)

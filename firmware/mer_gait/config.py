@@ -122,7 +122,7 @@ class FirmwareConfig:
     on_dead_servo: str = "walk_on"
     reboot_latched: bool = False
     health_check: bool = True
-    bus_watchdog_s: float = 0.1
+    bus_watchdog_s: float = 0.5
     encoder_jump: float = 0.2
     weak_ratio: float = 1.5
     supply_sag: float = 0.85
@@ -331,7 +331,7 @@ def _build(data: dict, source: str) -> FirmwareConfig:
         on_dead_servo=faults.choice("on_dead_servo", "walk_on", ON_DEAD_SERVO),
         reboot_latched=faults.boolean("reboot_latched", False),
         health_check=faults.boolean("health_check", True),
-        bus_watchdog_s=faults.number("bus_watchdog_s", 0.1, 0.0, 2.54),
+        bus_watchdog_s=faults.number("bus_watchdog_s", 0.5, 0.0, 2.54),
         encoder_jump=faults.number("encoder_jump", 0.2, 0.0, math.pi, angle=True),
         weak_ratio=faults.number("weak_ratio", 1.5, 0.0, 100.0),
         supply_sag=faults.number("supply_sag", 0.85, 0.0, 1.0),

@@ -207,9 +207,15 @@ class Controller:
         period = 0
         params = replace(cfg.gait, a_pitch=self.a_pitch)
         t0 = None
+        last = None
         for k, deadline in self._schedule(st):
             if t0 is None:
                 t0 = deadline
+            # deadlines skipped for half the Bus Watchdog since the last tick (a stalled
+            # host): the servos may have stopped; look now rather than at the period's end
+            if last is not None and 0 < cfg.bus_watchdog_s < 2 * (deadline - last):
+                self._watchdog_check()
+            last = deadline
             idx = math.floor(k / ticks_per_period + 1e-9)
             if idx != period:
                 self._end_period(period, meter)
@@ -343,12 +349,17 @@ class Controller:
             model = self.bus.ping(i, tries=1, patient=False)
             if model is not None:
                 return model
-            if self._goals and self.cfg.bus_watchdog_s > 0:
-                try:
-                    self.bus.write_goals(self._goals)
-                except BusError:
-                    pass
+            self._keep_alive()
         return None
+
+    def _keep_alive(self) -> None:
+        """The last goals again (one Sync Write, no status): every servo's Bus Watchdog
+        starts over, and none moves."""
+        if self._goals and self.cfg.bus_watchdog_s > 0:
+            try:
+                self.bus.write_goals(self._goals)
+            except BusError:
+                pass
 
     def _configure(self, i: int) -> None:
         cfg = self.cfg
@@ -408,7 +419,10 @@ class Controller:
         others lacks torque (a worn gear train, a torque limit cut, a stall)."""
         ratio = self.cfg.weak_ratio
         n, total = self._err_n, self._err_sum
-        if ratio > 0:
+        # a loop that missed ticks (a starved host) compares goals that jumped: its
+        # tracking errors measure the host, not the joints
+        full = n.max(initial=0) >= 0.9 * self.cfg.period_s * self.cfg.rate_hz
+        if ratio > 0 and full:
             for group, ids in self._groups:
                 ks = [self._index[i] for i in ids if n[self._index[i]] >= MIN_TICKS_STUCK
                       and i not in self.dead and i not in self.latched]
@@ -581,8 +595,12 @@ class Controller:
             if self._torque_touched:
                 # every servo, the ones named dead too (once each, the SDK's timeout: one
                 # wrongly named must not keep its torque); only the others must confirm
-                failed = self.bus.torque_off([i for i in self.cfg.servo_ids
-                                              if i not in self.dead])
+                for i in self.cfg.servo_ids:
+                    if i not in self.dead:
+                        failed += self.bus.torque_off([i])
+                        # the servos still on must not stop by their watchdog meanwhile
+                        # (a slow bus: 34 confirmed writes took over 0.5 s, measured)
+                        self._keep_alive()
                 self.bus.torque_off(list(self.dead), tries=1, patient=False)
         finally:
             self.bus.close()

@@ -3,7 +3,7 @@ servo's Bus Watchdog (e-manual, Bus Watchdog(98): unit 20 ms; on expiry the serv
 its Profile Acceleration and Velocity applied as 0, and the register reads -1).
 
 A lockstep run's firmware is killed (SIGKILL) mid-gait; the world runs on after the
-crash, and every servo's watchdog expires within ``faults.bus_watchdog_s`` (0.1 s, the
+crash, and every servo's watchdog expires within ``faults.bus_watchdog_s`` (0.5 s, the
 default) of the last packet the firmware sent, after which it holds still.
 """
 
@@ -20,10 +20,11 @@ import pandas as pd
 import pytest
 
 from bench.run import Run, RunConfig
+from firmware.mer_gait.config import load_config
 
 pytestmark = pytest.mark.slow      # one lockstep run of about 3.5 s of sim time
 
-WATCHDOG_S = 0.1                   # the firmware's default (default_config.toml)
+WATCHDOG_S = load_config().bus_watchdog_s     # the firmware's default (0.5 s)
 POLL_S = 0.05                      # the run's device events come at its polls
 BROADCAST = 0xFE
 
@@ -51,7 +52,7 @@ def killed(tmp_path_factory):
     rd = tmp_path_factory.mktemp("watchdog") / "kill"
     cfg = RunConfig(run_dir=rd, terrain="flat", start=(1.0, 0.0, 0.0), progress=False,
                     firmware_mode="open", distance=None, duration=10, clock="lockstep",
-                    plots=False, mocap=False)
+                    plots=False, mocap=False, aftermath_s=WATCHDOG_S + 1.0)
     r = Run(cfg)
 
     def kill_mid_gait(port):
@@ -79,7 +80,7 @@ def test_a_killed_firmwares_servos_stop_within_the_watchdog_time(killed):
     expired = {e["id"]: e["t_sim"] for e in _events(rd, "watchdog_expired")}
     assert sorted(expired) == sorted(ids)
     for i, t in expired.items():
-        # expired once 0.1 s had passed with no packet, seen at the first poll after that
+        # expired once the watchdog time had passed with no packet, seen at the first poll
         assert t_last + WATCHDOG_S < t <= t_last + WATCHDOG_S + POLL_S + 1e-6, i
     # ... and then each holds still: the goal is where the shaft was (the e-manual's
     # stop), and the shaft stays there with velocity ~0 to the end of the aftermath

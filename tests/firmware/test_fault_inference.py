@@ -9,21 +9,22 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import replace
 
 import pytest
 
 from bench.trial import TrialSpec, run_trial
 from bench.world import StartPose
 
-pytestmark = pytest.mark.slow      # two 4-cycle in-process trials, about 20 s
+pytestmark = pytest.mark.slow      # in-process trials of 3 and 2 cycles
 
-SPEC = TrialSpec(terrain="flat", mode="siso", cycles=4, distance=None, start=StartPose(1.0))
+SPEC = TrialSpec(terrain="flat", mode="siso", cycles=3, distance=None, start=StartPose(1.0))
 SLIP_DEG = 15.0
 
 
 def test_a_clean_trial_names_no_fault():
     r = run_trial(SPEC)
-    assert r.stop_reason == "cycles" and len(r.duty_hat) == 4
+    assert r.stop_reason == "cycles" and len(r.duty_hat) == 3
     assert "fault:" not in r.firmware_log, r.firmware_log
 
 
@@ -32,17 +33,17 @@ def test_a_slip_a_weak_lift_and_a_sag_are_each_named():
 
     def inject(world):
         bank, names = world.bank, world.joint_names
-        if world.time >= 3.0 and "slip" not in done:
+        if world.time >= 1.5 and "slip" not in done:      # the gait starts at about 1.1 s
             done.add("slip")
             bank.set_fault_state(names.index("shoulder_1_R"),
                                  encoder_offset=math.radians(SLIP_DEG))
             bank.set_fault_state(names.index("lift_2_L"), strength=0.2)
-        if world.time >= 6.0 and "sag" not in done:
+        if world.time >= 3.5 and "sag" not in done:
             done.add("sag")
             for k in range(bank.n):
                 bank.set_fault_state(k, supply=0.7)
 
-    r = run_trial(SPEC, on_step=inject)
+    r = run_trial(replace(SPEC, cycles=2), on_step=inject)
     log = r.firmware_log
     faults = [ln for ln in log.splitlines() if "fault:" in ln]
     # the slip: a jump of the offset, in one tick, on that servo only (ID 44)
