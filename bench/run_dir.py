@@ -12,8 +12,8 @@ Layout (``runs/<UTC stamp>-<label>/``)::
 
 Crash safety: events are flushed as they are written; CSV logs are flushed by
 ``RunDirectory.flush_if_due()`` (the run loop calls it each step) and on close; JSON
-files are replaced atomically (temp file, fsync, rename), so a reader never sees half
-of one. A new directory appears whole (made under a temporary name, then renamed).
+files are replaced atomically (temp file, fsync, rename; the live summary of each flush
+without the fsync), so a reader never sees half of one. A new directory appears whole (made under a temporary name, then renamed).
 A full disk: the directory holds ``RESERVE_BYTES`` in ``.reserve`` from its start and
 gives them back when a write fails (``release_reserve``), so the run's last event and
 its final summary still fit; closing a log on a full disk loses only what did not fit.
@@ -42,10 +42,11 @@ RESERVE_NAME = ".reserve"   # space held for the end of a run on a disk that fil
 RESERVE_BYTES = 256 * 1024  # the summary and the last events, many times over
 
 
-def write_json_atomic(path: Path, data: Any) -> None:
-    """Replace ``path`` with ``data`` as JSON so that readers see the old or new file."""
+def write_json_atomic(path: Path, data: Any, sync: bool = True) -> None:
+    """Replace ``path`` with ``data`` as JSON so that readers see the old or new file
+    (``sync``: fsync it, as ``firmware_bridge.eeprom_store.write_atomic``)."""
     text = json.dumps(data, indent=2, sort_keys=False, default=_json_default) + "\n"
-    write_atomic(path, text.encode())
+    write_atomic(path, text.encode(), sync)
 
 
 def _json_default(o: Any) -> Any:
@@ -236,7 +237,11 @@ class RunDirectory:
         for log in self._logs.values():
             log.flush()
         if live_summary is not None:
-            self.write_summary(**live_summary)
+            # no fsync for the live summary: it is rewritten every flush, a killed run
+            # loses nothing without it, and two fsyncs a flush stalled the world's loop
+            # (about 5 % of its time); the final summary is synced
+            self.summary.update(live_summary)
+            write_json_atomic(self.path / "summary.json", self.summary, sync=False)
 
     def close(self, summary: dict[str, Any], interrupted: bool) -> None:
         """Close every log and write the final summary."""

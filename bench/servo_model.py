@@ -40,6 +40,7 @@ Offset itself.
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Sequence
@@ -195,13 +196,11 @@ def load_servo_models(path: str | Path | None = None) -> dict[str, MotorModel]:
 # every ServoCommand field but the goal position: a command equal to the last one in all
 # of these is a goal-only change (set_command's fast path)
 _SETTING_FIELDS = tuple(f.name for f in fields(ServoCommand) if f.name != "goal_position")
+_settings = operator.attrgetter(*_SETTING_FIELDS)   # one C call, not 20 getattr
 
 
 def _only_goal_changed(old: ServoCommand, new: ServoCommand) -> bool:
-    for name in _SETTING_FIELDS:
-        if getattr(old, name) != getattr(new, name):
-            return False
-    return True
+    return _settings(old) == _settings(new)
 
 
 def _profile_type(vmax: float, accel: float, distance: float) -> MovingStatus:

@@ -326,10 +326,12 @@ class World:
         pos, orn = self.engine.base_pose()
         return np.array(pos), np.array(orn)
 
-    def link_poses(self) -> tuple[np.ndarray, np.ndarray]:
+    def link_poses(self, rows=None) -> tuple[np.ndarray, np.ndarray]:
         """Link frames, rows in ``link_names`` order (base first): positions (n, 3) m
-        and quaternions xyzw (n, 4)."""
-        return self.engine.link_poses(self._link_idx)
+        and quaternions xyzw (n, 4); only the rows ``rows`` (indices into
+        ``link_names``) when given."""
+        idx = self._link_idx if rows is None else [self._link_idx[r] for r in rows]
+        return self.engine.link_poses(idx)
 
     def servo_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Per servo, ``joint_names`` order: goal and present position (URDF joint angle,

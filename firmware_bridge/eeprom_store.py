@@ -69,11 +69,13 @@ class EepromStore:
         self.saves += 1
 
 
-def write_atomic(path: Path, payload: bytes) -> None:
+def write_atomic(path: Path, payload: bytes, sync: bool = True) -> None:
     """Replace ``path`` with ``payload`` so a crash leaves the old or the new file.
 
     The file gets the mode that ``open()`` would give it (0666 less the umask), not
-    the temporary file's private 0600.
+    the temporary file's private 0600. ``sync=False`` skips the two fsyncs: readers and
+    a killed process still see the old or the new file whole (the rename is atomic and
+    the kernel keeps the bytes); only a crash of the machine may lose the new one.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -82,7 +84,8 @@ def write_atomic(path: Path, payload: bytes) -> None:
         with os.fdopen(fd, "wb") as f:
             f.write(payload)
             f.flush()
-            os.fsync(f.fileno())
+            if sync:
+                os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -90,6 +93,8 @@ def write_atomic(path: Path, payload: bytes) -> None:
         except FileNotFoundError:
             pass
         raise
+    if not sync:
+        return
     dfd = os.open(path.parent, os.O_RDONLY)
     try:
         os.fsync(dfd)

@@ -12,7 +12,7 @@ Typical use by the run loop::
 from __future__ import annotations
 
 from array import array
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,7 @@ from .markers import MarkerSet
 from .mavlink_stream import DEFAULT_ADDRESS, MavlinkMocapStream
 from .motive_csv import MotiveCsvWriter
 from .natnet_stream import NatNetConfig, NatNetMocapStream
-from .rig import Rig, rig_to_toml, views_count
+from .rig import Rig, rig_to_toml
 from .tlog import TlogWriter
 
 CSV_NAME = "mocap.csv"
@@ -120,6 +120,11 @@ class MocapRecorder:
                         MarkerSet.from_spec(robot_spec.markers, list(world.link_names)))
         self.fast = FastPath(self.rig, self.markers, world.client,
                              np.random.default_rng(seed), dropout=dropout)
+        # only the links that carry markers are asked for (a third of them): the same
+        # poses, re-indexed
+        rows = np.unique(self.markers.link_rows)
+        self._rows = rows.tolist()
+        self._local = replace(self.markers, link_rows=np.searchsorted(rows, self.markers.link_rows))
         if isinstance(natnet, str):
             natnet = NatNetConfig(natnet)
         # first: a busy port fails before any file is opened
@@ -160,8 +165,8 @@ class MocapRecorder:
 
     def capture(self, sim_time: float) -> MocapFrame:
         """Capture a frame now, whatever the schedule."""
-        pos, quat = self.world.link_poses()
-        truth = self.markers.world_positions(pos, quat)
+        pos, quat = self.world.link_poses(self._rows)
+        truth = self._local.world_positions(pos, quat)
         frame = self.fast.capture(truth, sim_time)
         if self.faults is not None:             # scripted faults (bench.faults)
             frame = self.faults.frame(frame, self.markers)
@@ -171,7 +176,7 @@ class MocapRecorder:
             self.natnet.update(number, sim_time, frame, self.fast.residuals(frame))
         body_truth = None
         if len(self.markers.rigid_body):
-            body_truth = np.asarray(pos)[self.markers.link_rows[self.markers.rigid_body[0]]]
+            body_truth = np.asarray(pos)[self._local.link_rows[self.markers.rigid_body[0]]]
         self.stats.add(frame.positions, truth, frame.rigid_body, body_truth)
         self._watch_view(sim_time, body_truth if body_truth is not None
                          else np.nanmean(truth, axis=0))
@@ -182,8 +187,18 @@ class MocapRecorder:
         self.last = frame
         return frame
 
+    def _views(self, point: np.ndarray) -> int:
+        """How many cameras image ``point`` (3,) m, occlusion aside: ``views_count`` for
+        one point, all cameras in one product."""
+        f = self.fast
+        pc = f._rot @ point + f._t
+        depth = pc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = f._f * pc[:, :2] / depth[:, None] + f._cxy
+        return int(((depth > 0) & (uv >= 0).all(axis=1) & (uv < f._size).all(axis=1)).sum())
+
     def _watch_view(self, t: float, head: np.ndarray) -> None:
-        inside = bool(views_count(self.rig, np.asarray(head, float).reshape(1, 3))[0] >= 2)
+        inside = self._views(np.asarray(head, float).reshape(3)) >= 2
         if not inside:
             self.out_of_view_frames += 1
         if inside == self.in_view:

@@ -81,8 +81,9 @@ class ReplayScene:
         for j, a in zip(self._joints, joint_angles):
             p.resetJointState(body, j, float(a), physicsClientId=cid)
 
-    def link_poses(self) -> tuple[np.ndarray, np.ndarray]:
-        """(positions (n, 3) m, quaternions xyzw (n, 4)) of the URDF link frames."""
+    def link_poses(self, rows=None) -> tuple[np.ndarray, np.ndarray]:
+        """(positions (n, 3) m, quaternions xyzw (n, 4)) of the URDF link frames (only
+        the rows ``rows``, indices into ``link_names``, when given)."""
         cid, body = self.client, self.robot_body
         base = p.multiplyTransforms(*p.getBasePositionAndOrientation(body, physicsClientId=cid),
                                     *self._inertial_inv)
@@ -90,7 +91,7 @@ class ReplayScene:
                                  computeForwardKinematics=True, physicsClientId=cid)
         pos = np.array([base[0]] + [s[4] for s in states])
         quat = np.array([base[1]] + [s[5] for s in states])
-        return pos, quat
+        return (pos, quat) if rows is None else (pos[rows], quat[rows])
 
     def close(self) -> None:
         p.disconnect(self.client)
