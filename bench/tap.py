@@ -134,7 +134,7 @@ class TapRun:
         self.robot = load_robot(cfg.robot)
         self.spec = robot_bus_spec(cfg.robot)
         try:
-            self.tap = Tap(cfg.port, cfg.baud, cfg.link)
+            self.tap = Tap(cfg.port, cfg.baud, cfg.link, priority=cfg.rt_priority)
         except PortError as e:
             self._failed_start(e)
             raise TapFailure(str(e), ExitCode.BAD_INPUT) from None
@@ -199,10 +199,14 @@ class TapRun:
         try:
             if cfg.natnet:      # first: its client's threads stay at normal priority
                 self._start_natnet()
-            # the tap forwards at real-time priority where permitted: on a loaded machine a
-            # normal process waits milliseconds to run, and every reply with it (children,
-            # the firmware and the twin, start normal: SCHED_RESET_ON_FORK)
-            self.scheduler = realtime_scheduling(cfg.rt_priority)
+            # the tap's forwarding thread runs at real-time priority where permitted: on a
+            # loaded machine a normal thread waits milliseconds to run, and every reply with
+            # it. This thread (the bookkeeping: the 100 Hz rows, the twin's feed) runs one
+            # below it, so it keeps its rate but never delays a byte; the children (the
+            # firmware, the twin) start normal (SCHED_RESET_ON_FORK)
+            self.scheduler = tap.scheduler
+            if cfg.rt_priority > 1:
+                realtime_scheduling(cfg.rt_priority - 1)
             set_timer_slack()
             if "not permitted" in self.scheduler:
                 rd.events.emit("realtime_priority_unavailable", requested=cfg.rt_priority)

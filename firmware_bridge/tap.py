@@ -7,10 +7,11 @@ every byte the real port returns goes straight back. What the firmware sets on t
 bytes are forwarded, so a firmware that changes baud reaches the real servos at the new
 one.
 
-Nothing waits behind bookkeeping: ``serve()`` forwards, stamps and queues each chunk,
-and the caller's ``record`` (capture, decoding, the twin) runs only when neither side has
-bytes waiting, one queued chunk at a time. A chunk costs its reader tens of
-microseconds, so bytes arriving meanwhile wait at most that long.
+Nothing waits behind bookkeeping: the forwarding is a native thread of its own
+(``relay.Relay``: ``poll()`` on both sides, one ``read()`` and one ``write()`` a chunk,
+no GIL, SCHED_FIFO where permitted), which stamps each chunk into a ring; ``serve()``
+hands the chunks to the caller's ``record`` (capture, decoding, the twin) every
+``IDLE_S``, at whatever pace that takes.
 
 Failures of the real port are ``PortError`` with a ``cause``: ``"missing"`` (no such
 device), ``"busy"`` (another program holds it: the tap opens it exclusively, as the
@@ -24,8 +25,6 @@ from __future__ import annotations
 
 import errno
 import os
-import select
-import termios
 import time
 from collections import deque
 from typing import Callable, Iterable
@@ -33,12 +32,10 @@ from typing import Callable, Iterable
 from .capture import Direction
 from .errors import TransportError
 from .protocol import BROADCAST_ID, Instruction, encode_instruction
+from .relay import Relay
 from .transports.pty import PtyTransport
 
-IDLE_S = 0.005                 # longest wait without traffic (the caller's until() runs)
-
-# termios c_cflag -> pyserial line settings
-_SIZES = {termios.CS5: 5, termios.CS6: 6, termios.CS7: 7, termios.CS8: 8}
+IDLE_S = 0.005                 # how often the chunks forwarded are handed on, s
 
 
 class PortError(TransportError):
@@ -47,15 +44,6 @@ class PortError(TransportError):
     def __init__(self, message: str, cause: str):
         super().__init__(message)
         self.cause = cause
-
-
-def line_settings(cflag: int) -> dict[str, object]:
-    """pyserial's ``bytesize``, ``parity``, ``stopbits`` of a termios ``c_cflag``."""
-    parity = "N"
-    if cflag & termios.PARENB:
-        parity = "O" if cflag & termios.PARODD else "E"
-    return {"bytesize": _SIZES.get(cflag & termios.CSIZE, 8), "parity": parity,
-            "stopbits": 2 if cflag & termios.CSTOPB else 1}
 
 
 def open_real_port(port: str, baud: int):
@@ -95,13 +83,14 @@ class Tap:
         port: the real port (``/dev/ttyUSB0``; anything pyserial opens with a descriptor).
         baud: the real port's baud until the firmware sets one on the pty, bit/s.
         link: keep a symlink to the pty here, or None.
+        priority: the forwarding thread's SCHED_FIFO priority when permitted (0: normal).
 
     Raises:
         PortError: the real port cannot be opened.
         TransportError: the link is held by another server.
     """
 
-    def __init__(self, port: str, baud: int, link: str | None = None):
+    def __init__(self, port: str, baud: int, link: str | None = None, priority: int = 0):
         self.port = port
         self.real = open_real_port(port, baud)
         try:
@@ -109,102 +98,65 @@ class Tap:
         except BaseException:
             self.real.close()
             raise
-        self.baud = baud
-        self._line: tuple[int, int] | None = None
-        self._real_fd = self.real.fileno()
+        self._initial_baud = baud
         self.bytes = {Direction.HOST: 0, Direction.DEVICE: 0}
         self.queue: deque[tuple[float, Direction, bytes]] = deque()
         self._closed = False
+        try:
+            self.relay = Relay(self.pty.fileno(), self.real.fileno(), self.pty.slave_fd,
+                               priority=priority)
+        except BaseException:
+            self.real.close()
+            self.pty.close()
+            raise
+        fifo = self.relay.state().fifo
+        self.scheduler = (f"SCHED_FIFO {priority} (the forwarding thread)" if fifo else
+                          "normal (SCHED_FIFO not permitted)" if priority else "normal")
 
     @property
     def firmware_port(self) -> str:
         """What the firmware opens: the link if there is one, else the pty's path."""
         return str(self.pty.link or self.pty.slave_path)
 
+    @property
+    def baud(self) -> int:
+        """The real port's baud now, bit/s (as the firmware last set it on the pty)."""
+        return self.relay.state().baud or self._initial_baud
+
     # -- forwarding -----------------------------------------------------------------
-    def _follow_line(self) -> None:
-        """Apply the pty's baud and line settings to the real port when they changed."""
-        line = self.pty.line()
-        if line == self._line:
+    def pump(self) -> bool:
+        """Queue what the relay forwarded since the last call, and raise its failure.
+        Returns whether anything came."""
+        chunks = self.relay.take()
+        for t, d, data in chunks:
+            direction = Direction.HOST if d == 0 else Direction.DEVICE
+            self.queue.append((t, direction, data))
+            self.bytes[direction] += len(data)
+        if not chunks:
+            self._check()
+        return bool(chunks)
+
+    def _check(self) -> None:
+        s = self.relay.state()
+        if s.error is None:
             return
-        self._line = line
-        baud, cflag = line
-        settings = line_settings(cflag)
-        try:
-            if baud and baud != self.real.baudrate:
-                self.real.baudrate = baud
-            for k, v in settings.items():
-                if getattr(self.real, k) != v:
-                    setattr(self.real, k, v)
-        except (OSError, ValueError) as e:
-            raise PortError(f"{self.port}: cannot set {baud} bit/s {settings}: {e}", "lost") \
-                from None
-        self.baud = self.real.baudrate
-
-    def _to_real(self, data: bytes) -> None:
-        view = memoryview(data)
-        while view:
-            try:
-                n = os.write(self._real_fd, view)
-            except BlockingIOError:
-                select.select([], [self._real_fd], [], 0.01)
-                continue
-            except OSError as e:
-                raise PortError(f"{self.port}: write failed ({e.strerror}): the port is gone",
-                                "lost") from None
-            view = view[n:]
-
-    def _from_real(self) -> bytes:
-        try:
-            data = os.read(self._real_fd, 65536)
-        except BlockingIOError:
-            return b""
-        except OSError as e:
-            raise PortError(f"{self.port}: read failed ({e.strerror}): the port is gone",
-                            "lost") from None
-        if not data:       # readable with nothing to read: the device hung up
+        why = os.strerror(s.errno) if s.errno else ""
+        if s.error == "hungup":
             raise PortError(f"{self.port}: the port hung up (adapter unplugged?)", "lost")
-        return data
-
-    def pump(self, timeout: float) -> bool:
-        """Wait up to ``timeout`` s for bytes; forward what came and queue it stamped.
-        Returns whether anything was forwarded."""
-        host_fd = self.pty.fileno()
-        ready, _, _ = select.select([host_fd, self._real_fd], [], [], timeout)
-        moved = False
-        if host_fd in ready:
-            data = self.pty.read_available()
-            if data:
-                t = time.monotonic()
-                self._follow_line()
-                self._to_real(data)
-                self.queue.append((t, Direction.HOST, data))
-                self.bytes[Direction.HOST] += len(data)
-                moved = True
-        if self._real_fd in ready:
-            data = self._from_real()
-            t = time.monotonic()
-            self.pty.write(data)
-            self.queue.append((t, Direction.DEVICE, data))
-            self.bytes[Direction.DEVICE] += len(data)
-            moved = True
-        return moved
+        if s.error == "line":
+            raise PortError(f"{self.port}: cannot apply the line settings: {why}", "lost")
+        raise PortError(f"{self.port}: {s.error} failed ({why}): the port is gone", "lost")
 
     def serve(self, until: Callable[[], bool],
               record: Callable[[float, Direction, bytes], None]) -> None:
-        """Forward until ``until()`` is true (checked at least every ``IDLE_S``); each
-        chunk goes to ``record(time, direction, data)`` when the line is idle."""
-        next_check = 0.0
-        while True:
-            now = time.monotonic()
-            if now >= next_check:
-                if until():
-                    break
-                next_check = now + IDLE_S
-            if self.pump(0.0 if self.queue else IDLE_S):
-                continue
-            if self.queue:
-                record(*self.queue.popleft())
+        """Until ``until()`` is true (checked every ``IDLE_S``), hand each forwarded
+        chunk to ``record(time, direction, data)``; forwarding itself goes on in the
+        relay's thread whatever ``record`` does."""
+        while not until():
+            self.pump()
+            self.drain(record)
+            time.sleep(IDLE_S)
+        self.pump()
         self.drain(record)
 
     def drain(self, record: Callable[[float, Direction, bytes], None]) -> None:
@@ -214,20 +166,20 @@ class Tap:
 
     def send(self, data: bytes) -> None:
         """Put the tap's own bytes on the real port (the safe stop), as HOST traffic."""
-        t = time.monotonic()
-        self._to_real(data)
-        self.queue.append((t, Direction.HOST, data))
-        self.bytes[Direction.HOST] += len(data)
+        self.relay.send(data)
 
     def listen(self, seconds: float) -> None:
-        """Keep forwarding for ``seconds`` (the replies to what ``send`` sent)."""
+        """Keep queueing for ``seconds`` (the replies to what ``send`` sent)."""
         end = time.monotonic() + seconds
         while (left := end - time.monotonic()) > 0:
-            self.pump(min(left, IDLE_S))
+            time.sleep(min(left, IDLE_S / 5))
+            self.pump()
+        self.pump()
 
     def close(self) -> None:
         if not self._closed:
             self._closed = True
+            self.relay.close()
             try:
                 self.real.close()
             except Exception:       # a vanished port may fail to close; it is gone anyway

@@ -46,6 +46,7 @@ def test_wheel_builds_without_warnings_and_ships_the_data(source_copy, tmp_path)
     assert "firmware_bridge/control_tables/XL430-W250-T.toml" in names
     assert "firmware/mer_gait/default_config.toml" in names
     assert "studies/faults/packet_loss.toml" in names
+    assert any(n.startswith("firmware_bridge/librelay") and n.endswith(".so") for n in names)
     assert not any(n.startswith(("tests/", "benchmarks/")) for n in names)
 
 

@@ -131,6 +131,11 @@ class PtyTransport(Transport):
         return self._master
 
     @property
+    def slave_fd(self) -> int:
+        """The bench's own descriptor on the slave (where the client's termios is read)."""
+        return self._slave
+
+    @property
     def description(self) -> str:
         return f"{self.slave_path} (link {self.link})" if self.link else self.slave_path
 

@@ -54,6 +54,12 @@ class FarBus:
         self._thread = threading.Thread(target=self._serve, daemon=True)
 
     def _serve(self):
+        # real servos answer in hardware time: this thread (only) at SCHED_FIFO where
+        # permitted, so a loaded machine does not make the "robot" miss its replies
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(60))
+        except (OSError, AttributeError):
+            pass
         try:
             self.bus.serve_forever(self._stop, idle=0.002)
         except Exception:      # closed under it (the vanishing port)
@@ -216,27 +222,31 @@ def reference_firmware(port: str, config: Path, *args: str) -> list[str]:
 
 def test_reference_firmware_through_the_tap_gets_the_direct_outcome(tmp_path):
     """Exit code, the periods it ran, and the far bus's configuration and torque-off
-    are the same through the tap as connected directly.
-
-    On this loaded 2-core machine the reference firmware now and then misses a reply
-    and fails its own torque-off check (exit 5), directly as through the tap: each way
-    gets up to 3 attempts, and the first that exits 0 is compared."""
+    are the same through the tap as connected directly, one run each; and the tap was
+    transparent: every byte the firmware and the tap's safe stop sent reached the far
+    bus, and every byte the far bus sent was forwarded (counts on both sides, which no
+    timing changes)."""
     cfg = tmp_path / "fast.toml"
     cfg.write_text(FAST)
     ids = servo_ids()
     watched = ("Torque Enable", "Operating Mode", "Profile Velocity", "Profile Acceleration",
                "Position P Gain", "Position D Gain", "Return Delay Time", "Bus Watchdog")
 
-    def attempt(via_tap: bool, n: int):
+    def outcome(via_tap: bool):
         with FarBus() as far:
             if via_tap:
-                run = tmp_path / f"run{n}"
+                run = tmp_path / "run"
                 cmd = " ".join(reference_firmware("{port}", cfg, "--cycles", "2"))
                 p = tap(far.path, run, "--firmware", cmd)
                 out, err = p.communicate(timeout=180)
                 log = (run / "firmware.log").read_text()
-                code = json.loads((run / "summary.json").read_text())["firmware_exit_code"]
+                summary = json.loads((run / "summary.json").read_text())
+                code = summary["firmware_exit_code"]
                 assert p.returncode == (0 if code == 0 else 3), err
+                time.sleep(0.1)         # the far bus's last replies counted
+                assert (summary["bus"]["bytes_out"], summary["bus"]["bytes_in"]) == \
+                    (far.bus.bytes_in, far.bus.bytes_out)
+                assert summary["bus"]["bytes_out"] > 0 and summary["bus"]["bytes_in"] > 0
             else:
                 fw = subprocess.run(reference_firmware(far.path, cfg, "--cycles", "2"),
                                     cwd=REPO, capture_output=True, text=True, timeout=180)
@@ -245,14 +255,9 @@ def test_reference_firmware_through_the_tap_gets_the_direct_outcome(tmp_path):
         periods = sum(1 for line in log.splitlines() if line.startswith("period "))
         return code, periods, regs
 
-    outcomes = []
-    for via_tap in (False, True):
-        tries = [attempt(via_tap, 0)]
-        while tries[-1][0] != 0 and len(tries) < 3:
-            tries.append(attempt(via_tap, len(tries)))
-        outcomes.append(tries[-1])
-    assert outcomes[0] == outcomes[1]
-    assert outcomes[0][0] == 0 and outcomes[0][1] == 2
+    direct, tapped = outcome(False), outcome(True)
+    assert direct[:2] == (0, 2)
+    assert tapped == direct
 
 
 def test_firmware_killed_mid_run_leaves_every_servo_torque_off(tmp_path):
