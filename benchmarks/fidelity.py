@@ -55,6 +55,17 @@ def semicircle_cleg(n: int = 5):
                               foot_shape=Foot(type="cleg", arc_length=PI * r, segments=12))
 
 
+def body_servo_robot(model: str, n: int = 6, foot: str = "point"):
+    """The canonical robot with its yaw and pitch servos another model (the same case
+    for the X430 series; its catalogue mass and motor ratings follow the model)."""
+    from bench.robot.spec import default_robot_spec
+
+    base = default_robot_spec(n, foot)
+    servos = tuple(replace(s, model=model) if s.joint.startswith(("yaw_", "pitch_")) else s
+                   for s in base.servos)
+    return replace(base, name=f"mer_n{n}_{foot}_{model.split('-')[0].lower()}", servos=servos)
+
+
 def _targets(prefix: str, **changes) -> dict[str, dict]:
     """The rugose targets (and the flat references) under one set of changes."""
     gait = changes.pop("gait", {})
@@ -93,6 +104,23 @@ def conditions() -> dict[str, dict]:
                                               terrain_damping=foam.damping)))
     for t in ("flat", "rg017", "rg032"):
         c[f"cleg_semicircle/{t}"] = dict(robot=semicircle_cleg(), terrain=t)
+    # the C-leg's lift angle, a gait (firmware) parameter, on the model as it is
+    for name, lift in (("pi6", PI / 6), ("pi4", PI / 4), ("pi3", PI / 3), ("5pi12", 5 * PI / 12)):
+        for t in ("flat", "rg017", "rg032"):
+            c[f"cleg_lift/{name}/{t}"] = dict(robot="mer_n5_cleg", terrain=t,
+                                              gait={"lift_angle": lift})
+    # the body servos' rating: XM430-W350 (4.1 N m, 82 g) in the XL430's case
+    xm = body_servo_robot("XM430-W350-T")
+    c["body_xm430/p6_rg032_siso"] = dict(robot=xm, terrain="rg032", mode="siso")
+    c["body_xm430/p6_rg032_ap0"] = dict(robot=xm, terrain="rg032")
+    c["body_xm430/p6_rg032_ap2pi9"] = dict(robot=xm, terrain="rg032", gait={"a_pitch": 2 * PI / 9})
+    c["body_xm430/p6_flat"] = dict(**FLAT, robot=xm)
+    # contact numerics: more solver iterations; the physics step alone at 1 kHz (the
+    # servo firmware and the foot switches stay at their 500 Hz)
+    for name, ph in (("solver100", replace(P0, solver_iterations=100)),
+                     ("rate1000", replace(P0, rate=1000.0))):
+        c[f"numerics/{name}/p6_rg032_siso"] = dict(terrain="rg032", mode="siso", physics=ph)
+        c[f"numerics/{name}/cleg_rg017"] = dict(robot="mer_n5_cleg", terrain="rg017", physics=ph)
     for ab in (0, PI / 12, PI / 6, PI / 4, PI / 3, 5 * PI / 12, PI / 2):
         c[f"flat_ab/{ab:.3f}"] = dict(**FLAT, gait={"a_body": ab})
         c[f"flat_ab_sc/{ab:.3f}"] = dict(**FLAT, gait={"a_body": ab},
