@@ -74,7 +74,7 @@ def _parse_size(text: str) -> tuple[float, float]:
 
 def _generate(args) -> int:
     from bench.terrain.spec import read_spec, write_spec
-    from bench.terrain.stepfield import generate, params_from_cm, sd_for_rg
+    from bench.terrain.stepfield import GeneratorBoundError, generate, params_from_cm, sd_for_rg
 
     if args.rg_target is not None and args.sd is not None:
         raise MerbenchError("give either --rg-target or --sd, not both")
@@ -100,7 +100,11 @@ def _generate(args) -> int:
                      ("min", "min_cm"), ("max", "max_cm"), ("seed", "seed"), ("method", "method")):
         if getattr(args, opt) is not None:
             values[key] = getattr(args, opt)
-    params = params_from_cm(**values)
+    try:
+        params = params_from_cm(**values)
+    except GeneratorBoundError as e:     # name the option the user typed, not the spec field
+        option = {"length_cm": "--size", "increment_cm": "--increment"}[e.field]
+        raise MerbenchError(f"{option}: {e}") from None
     if args.rg_target is not None:
         if not 0 < args.rg_target < 10:
             raise MerbenchError(f"--rg-target must be positive, got {args.rg_target:g}")

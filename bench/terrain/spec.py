@@ -34,12 +34,11 @@ from firmware_bridge.errors import MerbenchError, SpecError
 from firmware_bridge.specfile import SpecReader
 
 from ..paths import terrains_dir
-from .stepfield import BLOCK_SIDE, METHODS, Stepfield, generate, params_from_cm, read_csv, write_csv
+from .stepfield import (BLOCK_SIDE, METHODS, GeneratorBoundError, Stepfield, generate, params_from_cm,
+                        read_csv, write_csv)
 
 CANONICAL = ("flat", "rg017", "rg032")
 _CM = 0.01
-MAX_BLOCKS = 1_000_000      # a generated field: 100 x 100 m of 10 cm blocks
-MAX_LEVELS = 100_000        # height levels of a generator
 
 
 def read_spec(path: str | Path) -> Stepfield:
@@ -70,18 +69,10 @@ def read_spec(path: str | Path) -> Stepfield:
             method=g.str("method", default="quota", choices=METHODS))
         try:
             params = params_from_cm(block_side_cm=side_cm, **values)
+        except GeneratorBoundError as e:
+            raise g.fail(e.field, str(e)) from None
         except MerbenchError as e:
             raise SpecError(f"{path}: generator: {e}") from None
-        # a generator is a few arrays of these sizes: bound them, so a typo cannot ask
-        # for terabytes
-        if params.rows * params.cols > MAX_BLOCKS:
-            raise g.fail("length_cm", f"{params.rows} x {params.cols} blocks with width_cm "
-                                      f"{values['width_cm']:g}: more than {MAX_BLOCKS:g}")
-        levels = (values["max_cm"] - values["min_cm"]) / values["increment_cm"]
-        if levels > MAX_LEVELS:
-            raise g.fail("increment_cm", f"{values['increment_cm']:g} cm makes {levels:.3g} "
-                                         f"height levels from min_cm to max_cm; at most "
-                                         f"{MAX_LEVELS:g}")
         g.finish()
     r.table("measured", default={})  # informational; recomputed on use
     r.finish()

@@ -44,6 +44,21 @@ METHODS = ("quota", "sample")
 _CM = 0.01
 
 
+MAX_BLOCKS = 1_000_000      # a generated field: 100 x 100 m of 10 cm blocks
+MAX_LEVELS = 100_000        # height levels of a generator
+
+
+class GeneratorBoundError(MerbenchError):
+    """A generator asks for more blocks or height levels than the bench allows.
+
+    ``field`` names the spec field at fault (``length_cm`` or ``increment_cm``).
+    """
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field = field
+
+
 @dataclass(frozen=True)
 class GeneratorParams:
     """How a stepfield is generated. Lengths in m.
@@ -90,6 +105,16 @@ class GeneratorParams:
             raise MerbenchError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
         if self.seed < 0:
             raise MerbenchError(f"seed must be non-negative, got {self.seed}")
+        # a generator is a few arrays of these sizes: bound them, so a typo cannot ask
+        # for terabytes
+        if self.rows * self.cols > MAX_BLOCKS:
+            raise GeneratorBoundError("length_cm", f"{self.rows} x {self.cols} blocks: more than "
+                                                   f"{MAX_BLOCKS:g}")
+        levels = (self.max_height - self.min_height) / self.increment
+        if levels > MAX_LEVELS:
+            raise GeneratorBoundError("increment_cm", f"{self.increment * 100:g} cm makes "
+                                      f"{levels:.3g} height levels from min to max; at most "
+                                      f"{MAX_LEVELS:g}")
 
     def levels(self) -> np.ndarray:
         """The allowed block heights, m, ascending."""

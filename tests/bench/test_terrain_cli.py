@@ -75,6 +75,10 @@ def test_import_a_lab_grid(tmp_path, capsys):
     (["generate", "--name", "x", "--size", "big"], "--size: expected LENGTHxWIDTH"),
     (["generate", "--name", "x", "--rg-target", "0.2", "--sd", "2"], "either --rg-target or --sd"),
     (["generate", "--name", "x", "--rg-target", "0.9"], "out of reach"),
+    # bounded like the spec loader, before any array is allocated
+    (["generate", "--name", "x", "--size", "1000000x100000"], "--size: 100000 x 10000 blocks: more than"),
+    (["generate", "--name", "x", "--increment", "0.00001"], "--increment: 1e-05 cm makes 1.2e+06 height"),
+    (["generate", "--name", "x", "--seed", "-1"], "seed must be non-negative"),
     (["inspect", "flat", "--png", "map.jpg"], "use a .png name"),
     (["inspect", "flat", "--png", "/nonexistent/dir/map.png"], "no such folder"),
 ])
