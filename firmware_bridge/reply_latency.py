@@ -15,11 +15,10 @@ kernel's pty hand-off), so the lateness here is a lower bound on the firmware's 
 
 from __future__ import annotations
 
-from array import array
 from collections import deque
 from typing import Any
 
-import numpy as np
+from .quantiles import Quantiles
 
 # dynamixel_sdk.port_handler: LATENCY_TIMER * 2.0 + 2.0 ms beyond the packet's wire time
 SDK_PACKET_TIMEOUT_S = 0.034
@@ -37,7 +36,9 @@ class ReplyLatency:
     def __init__(self, timeout_s: float = SDK_PACKET_TIMEOUT_S):
         self.timeout_s = timeout_s
         self._open: deque[float] = deque()
-        self._late_s = array("d")      # every request's, 8 bytes each, for the run
+        # every request's lateness at 0.1 us, in bounded memory (every one kept grew an
+        # hour's run by about 6 MiB); beyond 0.1 s kept exactly
+        self._late_s = Quantiles(1e-7, 0.1)
         self.over_timeout = 0
         self.late: list[tuple[float, float]] = []
 
@@ -53,7 +54,7 @@ class ReplyLatency:
         while op and op[0] <= now:
             due = op.popleft()
             late = max(at - due, 0.0)
-            self._late_s.append(late)
+            self._late_s.add(late)
             if late > self.timeout_s:
                 self.over_timeout += 1
                 self.late.append((due, late))
@@ -64,16 +65,16 @@ class ReplyLatency:
 
     @property
     def count(self) -> int:
-        return len(self._late_s)
+        return self._late_s.count
 
     def summary(self) -> dict[str, Any]:
         """p50, p99, max (ms) over every request answered, and how many replies were
         later than the SDK's packet timeout."""
-        late = np.array(self._late_s, float) * 1e3
-        out: dict[str, Any] = {"count": int(late.size), "over_sdk_timeout": self.over_timeout,
+        late = self._late_s
+        out: dict[str, Any] = {"count": late.count, "over_sdk_timeout": self.over_timeout,
                                "sdk_timeout_ms": round(self.timeout_s * 1e3, 3)}
-        if late.size:
-            out.update(p50=round(float(np.median(late)), 4),
-                       p99=round(float(np.percentile(late, 99)), 4),
-                       max=round(float(late.max()), 3))
+        if late.count:
+            out.update(p50=round(late.percentile(50) * 1e3, 4),
+                       p99=round(late.percentile(99) * 1e3, 4),
+                       max=round(late.max() * 1e3, 3))
         return out

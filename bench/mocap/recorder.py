@@ -11,7 +11,6 @@ Typical use by the run loop::
 
 from __future__ import annotations
 
-from array import array
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from firmware_bridge.errors import MerbenchError
+from firmware_bridge.quantiles import Quantiles
 
 from .fast_path import FastPath, MocapFrame
 from .markers import MarkerSet
@@ -43,42 +43,45 @@ class MavlinkConfig:
     also_to: tuple[str, ...] = ()      # more receivers, e.g. the firmware's own port
 
 
+ERROR_RESOLUTION_M = 1e-6      # the p95's resolution (the RMS is exact)
+ERROR_LIMIT_M = 0.1            # errors beyond this (a swapped marker) are kept exactly
+
+
 class ErrorStats:
-    """Accumulates per-marker visibility and errors against truth."""
+    """Accumulates per-marker visibility and errors against truth, in bounded memory."""
 
     def __init__(self, names: tuple[str, ...]):
         self.names = names
         self.frames = 0
         self.seen = np.zeros(len(names), dtype=int)
-        # every error, for the RMS and p95: flat doubles (a small array a frame cost
-        # ~110 bytes of overhead each, and grew an hour's run by tens of MiB)
-        self._errors = array("d")
-        self._body_errors = array("d")
+        # the errors' distribution at 1 um, for the RMS and p95 (every error kept grew an
+        # hour's run by about 45 MiB)
+        self._errors = Quantiles(ERROR_RESOLUTION_M, ERROR_LIMIT_M)
+        self._body_errors = Quantiles(ERROR_RESOLUTION_M, ERROR_LIMIT_M)
 
     def add(self, measured: np.ndarray, truth: np.ndarray, body=None, body_truth=None):
         self.frames += 1
         ok = ~np.isnan(measured).any(axis=1)
         self.seen += ok
-        self._errors.frombytes(np.linalg.norm(measured[ok] - truth[ok], axis=1)
-                               .astype(float).tobytes())
+        self._errors.add(np.linalg.norm(measured[ok] - truth[ok], axis=1))
         if body is not None and body_truth is not None:
-            self._body_errors.append(float(np.linalg.norm(body[0] - body_truth)))
+            self._body_errors.add(float(np.linalg.norm(body[0] - body_truth)))
 
     def summary(self) -> dict[str, Any]:
         """Visibility fraction per marker; error RMS and 95th percentile in m."""
-        err = np.array(self._errors, float)
+        err = self._errors
         frac = self.seen / self.frames if self.frames else np.zeros(len(self.names))
         out: dict[str, Any] = {
             "frames": self.frames,
             "visibility": {n: round(float(f), 4) for n, f in zip(self.names, frac)},
             "visibility_mean": float(frac.mean()) if len(frac) else 0.0,
-            "error_rms_m": float(np.sqrt(np.mean(err ** 2))) if len(err) else None,
-            "error_p95_m": float(np.percentile(err, 95)) if len(err) else None,
+            "error_rms_m": err.rms(),
+            "error_p95_m": err.percentile(95),
         }
-        if self._body_errors:
-            b = np.array(self._body_errors)
-            out["rigid_body_tracked"] = len(b) / self.frames
-            out["rigid_body_error_rms_m"] = float(np.sqrt(np.mean(b ** 2)))
+        if self._body_errors.count:
+            b = self._body_errors
+            out["rigid_body_tracked"] = b.count / self.frames
+            out["rigid_body_error_rms_m"] = b.rms()
         return out
 
 

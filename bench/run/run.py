@@ -313,7 +313,7 @@ class Run:
         stop = self.rules.check(
             rig.world.time, rig.bus_alive(), rig.bus_exit_code(),
             self.firmware.poll() if self.firmware is not None else None,
-            truth.xy[-1] if truth.xy else None, self._distance)
+            truth.last_xy, self._distance)
         if stop is None:
             return False
         self.stop = stop
@@ -341,10 +341,10 @@ class Run:
 
     # -- live figures -------------------------------------------------------------------
     def _distance(self) -> float:
-        xy = self.truth.xy
-        if not xy:
+        t = self.truth
+        if t.last_xy is None:
             return 0.0
-        return float(analysis.forward_displacement(np.asarray([xy[0], xy[-1]]),
+        return float(analysis.forward_displacement(np.asarray([t.first_xy, t.last_xy]),
                                                    self.rig.start[2])[-1])
 
     def _live(self) -> dict[str, Any]:

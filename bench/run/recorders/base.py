@@ -46,6 +46,21 @@ class Recorder:
         return {}
 
 
+def read_back(log, columns: Sequence[str]) -> np.ndarray:
+    """The ``columns`` of what a recorder's ``log`` (a ``CsvLog``) has written so far, as
+    a (rows, len(columns)) float array (empty cells NaN). Recorders keep their history
+    in the CSV, not in memory, and the end-of-run figures read it back: an hour's run
+    would otherwise grow by tens of MiB."""
+    import pandas as pd
+
+    log.flush()
+    if log.rows == 0:
+        return np.zeros((0, len(columns)))
+    df = pd.read_csv(log.path, usecols=list(columns), dtype=float, on_bad_lines="skip",
+                     engine="c")
+    return df[list(columns)].to_numpy(float)[:log.rows]
+
+
 def read_table(path: str | Path, required: Sequence[str]) -> tuple[list[str], np.ndarray]:
     """(header, (rows, columns) float array) of a recorder's CSV; empty cells are NaN
     and a cut-off last row (a killed run) is dropped.

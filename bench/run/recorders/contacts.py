@@ -7,13 +7,12 @@ part is the contact matrix (``matrix``), from which the duty factor is measured.
 
 from __future__ import annotations
 
-from array import array
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from .base import Recorder, Schedule, read_table
+from .base import Recorder, Schedule, read_back, read_table
 
 NAME = "contacts.csv"
 RATE_HZ = 100.0
@@ -37,7 +36,7 @@ class ContactRecorder(Recorder):
         self.bits = [robot.hub_bit(f) for f in world.foot_names]
         self.log = rd.csv(NAME, columns(world.foot_names))
         self.schedule = Schedule(RATE_HZ)
-        self.rows = bytearray()         # one byte a foot a sample, for the whole run
+        self.foot_columns = list(world.foot_names)
 
     def record(self, t: float, wall: float) -> None:
         if not self.schedule.due(t):
@@ -45,10 +44,11 @@ class ContactRecorder(Recorder):
         c = self.world.foot_contacts()
         mask = int(sum(1 << b for b, on in zip(self.bits, c) if on))
         self.log.write([f"{t:.6f}", mask, *(int(v) for v in c)])
-        self.rows += bytes(bool(v) for v in c)
 
     def matrix(self) -> tuple[np.ndarray, np.ndarray]:
-        """(sample times (n,) s, contacts (n, feet) bool) recorded so far."""
-        m = np.frombuffer(bytes(self.rows), np.uint8).astype(bool).reshape(
-            -1, len(self.world.foot_names))
+        """(sample times (n,) s, contacts (n, feet) bool) written so far (read back from
+        the CSV)."""
+        if not self.foot_columns:
+            return np.arange(self.log.rows) / RATE_HZ, np.zeros((self.log.rows, 0), bool)
+        m = read_back(self.log, self.foot_columns) > 0.5
         return np.arange(len(m)) / RATE_HZ, m

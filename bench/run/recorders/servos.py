@@ -8,13 +8,12 @@ found.
 
 from __future__ import annotations
 
-from array import array
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from .base import Recorder, Schedule, read_table
+from .base import Recorder, Schedule, read_back, read_table
 
 NAME = "servos.csv"
 RATE_HZ = 100.0
@@ -38,7 +37,7 @@ class ServoRecorder(Recorder):
         self.world = world
         self.log = rd.csv(NAME, columns(world.joint_names))
         self.schedule = Schedule(RATE_HZ)
-        self.goal0 = array("d")         # 8 bytes a sample for the whole run
+        self.first_goal = f"{world.joint_names[0]}_goal" if world.joint_names else None
 
     def record(self, t: float, wall: float) -> None:
         if not self.schedule.due(t):
@@ -48,9 +47,11 @@ class ServoRecorder(Recorder):
         for g, p, v, c in zip(goal, present, vel, cur):
             row += [f"{g:.5f}", f"{p:.5f}", f"{v:.4f}", f"{c:.4f}"]
         self.log.write(row)
-        self.goal0.append(float(goal[0]) if len(goal) else 0.0)
 
     def goals(self) -> tuple[np.ndarray, np.ndarray]:
-        """(sample times (n,) s, the first joint's goal (n,) rad) recorded so far."""
-        g = np.array(self.goal0, float)
+        """(sample times (n,) s, the first joint's goal (n,) rad) written so far (read
+        back from the CSV)."""
+        if self.first_goal is None:
+            return np.arange(self.log.rows) / RATE_HZ, np.zeros(self.log.rows)
+        g = read_back(self.log, (self.first_goal,))[:, 0]
         return np.arange(len(g)) / RATE_HZ, g

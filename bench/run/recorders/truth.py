@@ -9,13 +9,12 @@ link, module_0, not its inertial frame), then one column per joint in robot-spec
 
 from __future__ import annotations
 
-from array import array
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .base import Recorder, Schedule, read_table
+from .base import Recorder, Schedule, read_back, read_table
 
 NAME = "truth.csv"
 RATE_HZ = 120.0
@@ -43,11 +42,8 @@ class TruthRecorder(Recorder):
         self.log = rd.csv(NAME, columns(world.joint_names))
         self.schedule = Schedule(RATE_HZ)
         self.on_row = on_row
-        # what the summary needs, kept for the whole run: flat arrays of doubles (8 bytes
-        # a number; lists of floats and tuples took ~100 bytes a sample, and an hour's
-        # run grew by hundreds of MiB)
-        self.t = array("d")
-        self.xy = Points()
+        self.first_xy: tuple[float, float] | None = None     # the head's, m
+        self.last_xy: tuple[float, float] | None = None
 
     def record(self, t: float, wall: float) -> None:
         if not self.schedule.due(t):
@@ -56,34 +52,14 @@ class TruthRecorder(Recorder):
         q = self.world.joint_positions()
         self.log.write([f"{t:.6f}", "" if wall is None else f"{wall:.6f}", *(f"{v:.6f}" for v in pos),
                         *(f"{v:.6f}" for v in quat), *(f"{v:.6f}" for v in q)])
-        self.t.append(t)
-        self.xy.append((pos[0], pos[1]))
+        self.last_xy = (float(pos[0]), float(pos[1]))
+        if self.first_xy is None:
+            self.first_xy = self.last_xy
         if self.on_row is not None:
             self.on_row(t, pos, quat, q)
 
     def path(self) -> tuple[np.ndarray, np.ndarray]:
-        """(sample times (n,) s, head positions (n, 2) m) recorded so far."""
-        return np.array(self.t, float), self.xy.array()
-
-
-class Points:
-    """A growing list of (x, y) pairs in two arrays of doubles: ``append((x, y))``,
-    ``len``, ``points[i] -> (x, y)``, ``array() -> (n, 2)``."""
-
-    def __init__(self) -> None:
-        self.x, self.y = array("d"), array("d")
-
-    def append(self, p) -> None:
-        self.x.append(p[0])
-        self.y.append(p[1])
-
-    def __len__(self) -> int:
-        return len(self.x)
-
-    def __getitem__(self, i: int) -> tuple[float, float]:
-        return (self.x[i], self.y[i])
-
-    def array(self) -> np.ndarray:
-        # copies: a view would lock the arrays against growing
-        return np.stack([np.array(self.x, float), np.array(self.y, float)],
-                        axis=1).reshape(-1, 2)
+        """(sample times (n,) s, head positions (n, 2) m) written so far (read back from
+        the CSV, at its 6 decimals)."""
+        a = read_back(self.log, ("sim_time", "head_x", "head_y"))
+        return a[:, 0].copy(), a[:, 1:3].copy()
