@@ -8,12 +8,15 @@
     kind = "servo_dead"           # what fails (FAULT_KINDS, docs/faults.md)
     id = 23                       # its target: a servo ID (or joint = "pitch_2")
     at_s = 5.0                    # when: at_s | at_distance_cm | at_cycle | rate_hz
+    window_s = 2.0                # optional, with at_s: at a seeded moment of [5, 7) s
     duration_s = 3.0              # how long (omitted: to the end of the run)
 
 One trigger a fault: ``at_s`` (sim time, s), ``at_distance_cm`` (forward distance of
 the head), ``at_cycle`` (the n-th touchdown of foot 0 since the start: one a gait cycle)
 or ``rate_hz`` (at random, a Poisson process of that rate in sim time, seeded; each
-occurrence lasts ``duration_s``, which is then required). Every error names the file and
+occurrence lasts ``duration_s``, which is then required). With ``at_s``, ``window_s``
+draws the start uniformly from [at_s, at_s + window_s) (seeded: a study's trials then hit
+the gait at different phases). Every error names the file and
 the field in one line (``SpecError``), like every spec of the project.
 """
 
@@ -62,6 +65,7 @@ class Fault:
     duration_s: float | None       # None: to the end of the run
     params: dict[str, Any] = field(default_factory=dict)
     where: str = ""
+    window_s: float = 0.0          # with at_s: the start drawn from [value, value + window_s)
 
     @property
     def acts_on(self) -> str:
@@ -116,9 +120,14 @@ def _fault(n: int, t: SpecReader) -> Fault:
     duration = t.float("duration_s", lo=0.0, hi=1e6, lo_open=True) if t.has("duration_s") else None
     if trig == "rate_hz" and duration is None:
         raise t.fail("duration_s", "is required with rate_hz (each occurrence lasts it)")
+    window = 0.0
+    if t.has("window_s"):
+        if trig != "at_s":
+            raise t.fail("window_s", "goes with at_s only")
+        window = t.float("window_s", lo=0.0, hi=1e6)
     params = _params(kind, t)
     t.finish()
-    return Fault(n, kind, trig, value, duration, params, t.prefix)
+    return Fault(n, kind, trig, value, duration, params, t.prefix, window)
 
 
 def _params(kind: str, t: SpecReader) -> dict[str, Any]:
@@ -206,5 +215,5 @@ def check_against(script: FaultScript, robot: Any, marker_names: tuple[str, ...]
                 if m not in marker_names:
                     raise SpecError(f"{where}.markers[{i}]: no marker {m!r} "
                                     f"(the robot's: {', '.join(marker_names[:4])}, ...)")
-        out.append(Fault(f.n, f.kind, f.trigger, f.value, f.duration_s, p, f.where))
+        out.append(Fault(f.n, f.kind, f.trigger, f.value, f.duration_s, p, f.where, f.window_s))
     return FaultScript(tuple(out), script.seed, script.source)

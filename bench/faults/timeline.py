@@ -18,8 +18,8 @@ A ``servo_error`` with no ``duration_s`` happens once (the servo latches it); wi
 the condition persists that long: a servo rebooted meanwhile detects it again.
 
 Every start is a ``fault`` event and every end a ``fault_end`` event in
-``events.jsonl``; ``summary()`` lists them for ``summary.json``. Random triggers draw
-from ``numpy.random.default_rng([seed, n])``, so under lockstep the same seed gives
+``events.jsonl``; ``summary()`` lists them for ``summary.json``. Random triggers (and an
+``at_s`` start within its ``window_s``) draw from ``numpy.random.default_rng([seed, n])``, so under lockstep the same seed gives
 the same faults at the same virtual times.
 """
 
@@ -75,9 +75,13 @@ class FaultTimeline:
         self.done: list[_Occurrence] = []
         self._touchdowns0: int | None = None
         self._min_volts = [_min_voltage(m) for m in models] if models else []
+        self._at: dict[int, float] = {}        # at_s faults: their start, window drawn
         for f in script.faults:
             if f.trigger == "rate_hz":
                 self._next[f.n] = float(self._rngs[f.n].exponential(1.0 / f.value))
+            elif f.trigger == "at_s":
+                self._at[f.n] = f.value + (float(self._rngs[f.n].uniform(0.0, f.window_s))
+                                           if f.window_s > 0 else 0.0)
         if mocap is not None:
             mocap.faults = MocapFaults()
 
@@ -111,7 +115,7 @@ class FaultTimeline:
         if self._count[f.n]:
             return False                              # a triggered fault happens once
         if f.trigger == "at_s":
-            return t >= f.value
+            return t >= self._at[f.n]
         if f.trigger == "at_distance_cm":
             return 100 * self.distance() >= f.value
         return cycles >= f.value

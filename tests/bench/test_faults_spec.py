@@ -81,6 +81,8 @@ BAD = [
     ("seed = -3\n[[fault]]\nkind = 'hub_silent'\nat_s = 1", "seed: must be at least 0"),
     ("fault = 3", "fault: must be an array of tables"),
     ("[[fault]\n", "not valid TOML"),
+    ("[[fault]]\nkind = 'hub_silent'\nat_cycle = 1\nwindow_s = 2", "fault[0].window_s: goes with at_s only"),
+    ("[[fault]]\nkind = 'hub_silent'\nat_s = 1\nwindow_s = -2", "fault[0].window_s: must be from 0"),
 ]
 
 
@@ -118,3 +120,42 @@ def test_merbench_run_refuses_a_bad_script_before_writing_anything(tmp_path):
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip().count("\n") == 0 and "fault[0].id" in r.stderr
     assert not out.exists()
+
+
+class _Contacts:
+    touchdowns = ()
+
+
+class _World:
+    """What FaultTimeline reads of a world, for a hub fault: its time and contacts."""
+
+    servo_ids = ()
+    time = 0.0
+
+    def contact_state(self):
+        return _Contacts()
+
+
+def _start_of(script, seed):
+    from bench.faults.timeline import FaultTimeline
+
+    w, events = _World(), []
+    tl = FaultTimeline(script, seed, w, bus=type("Bus", (), {"apply_fault": lambda *a: None})(),
+                       emit=lambda kind, **f: events.append(kind), distance=lambda: 0.0)
+    while "fault" not in events:
+        w.time = round(w.time + 0.05, 6)       # the run loop's polls, 50 ms of sim time
+        tl.poll()
+    return w.time
+
+
+def test_a_window_draws_the_start_per_seed_uniformly_in_it(tmp_path):
+    # at_s = 4 with window_s = 2: each seed starts it at its own moment of [4, 6) s, the
+    # same moment again for the same seed; a poll comes every 50 ms
+    s = _load(tmp_path, "[[fault]]\nkind = 'hub_silent'\nat_s = 4.0\nwindow_s = 2.0\n")
+    assert s.faults[0].window_s == 2.0
+    starts = [_start_of(s, seed) for seed in range(10)]
+    assert all(4.0 <= t < 6.05 for t in starts)
+    assert len(set(starts)) >= 7                 # 40 slots: ten seeds rarely share one
+    assert starts == [_start_of(s, seed) for seed in range(10)]
+    fixed = _load(tmp_path, "[[fault]]\nkind = 'hub_silent'\nat_s = 4.0\n")
+    assert {_start_of(fixed, seed) for seed in range(3)} == {4.0}
