@@ -199,8 +199,8 @@ def report(clock: str, samples: list[dict], sim_s: float) -> None:
     print(f"  -- {clock}: sim {first['sim_s']:.0f} -> {last['sim_s']:.0f} s "
           f"(after {WARMUP_S:g} s warm-up), {len(warm)} samples")
     print(f"  RSS            {first['rss_mib']:.1f} -> {last['rss_mib']:.1f} MiB ({growth:+.2f} %); "
-          f"trend {slope * 3600:+.2f} MiB per sim hour, {extrap:+.2f} % over {sim_s:g} s "
-          f"[target < 5 %]")
+          f"trend {slope * 3600:+.2f} MiB per sim hour ({100 * slope * 3600 / first['rss_mib']:+.2f} "
+          f"% an hour), {extrap:+.2f} % over {sim_s:g} s [target < 5 %]")
     print(f"  open fds       {min(fds)}..{max(fds)} (first {fds[0]}, last {fds[-1]}) [target: no growth]")
     print(f"  /dev/shm       {min(shm)}..{max(shm)} (first {shm[0]}, last {shm[-1]}) [target: no growth]")
     print(f"  real-time      first quarter {rtf0:.3f}, last quarter {rtf1:.3f} "

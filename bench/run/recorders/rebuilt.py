@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from .base import Recorder, Schedule
+from .base import Recorder, Schedule, read_back
 from .contacts import NAME as CONTACTS, RATE_HZ as CONTACTS_HZ, columns as contact_columns
 from .servos import NAME as SERVOS, RATE_HZ as SERVOS_HZ, columns as servo_columns
 
@@ -38,8 +38,6 @@ class RebuiltServoRecorder(Recorder):
         self.dir = [float(e.direction) for e in entries]
         self.log = rd.csv(SERVOS, servo_columns(self.joints))
         self.schedule = Schedule(SERVOS_HZ)
-        self.goal0: list[float] = []
-        self.present: list[list[float]] = []     # joint angles per row (NaN: not reported)
 
     def _joint(self, k: int, name: str, raw: int | None) -> float:
         """Position register ``raw`` of servo k -> joint angle, rad (NaN for None)."""
@@ -75,12 +73,14 @@ class RebuiltServoRecorder(Recorder):
         for g, p, v, c in zip(goal, present, vel, cur):
             out += [_cell(g, 5), _cell(p, 5), _cell(v, 4), _cell(c, 4)]
         self.log.write(out)
-        self.goal0.append(goal[0] if goal else 0.0)
-        self.present.append(present)
 
     def goals(self) -> tuple[np.ndarray, np.ndarray]:
-        """(sample times (n,) s, the first joint's goal (n,) rad) recorded so far."""
-        g = np.asarray(self.goal0, float)
+        """(sample times (n,) s, the first joint's goal (n,) rad; NaN before the firmware
+        wrote one) written so far (read back from the CSV: a tapped run of hours keeps
+        nothing in memory)."""
+        if not self.joints:
+            return np.zeros(0), np.zeros(0)
+        g = read_back(self.log, (f"{self.joints[0]}_goal",))[:, 0]
         return np.arange(len(g)) / SERVOS_HZ, g
 
 
@@ -98,7 +98,6 @@ class RebuiltContactRecorder(Recorder):
         self.bits = [f.hub_bit for f in feet]
         self.log = rd.csv(CONTACTS, contact_columns(self.feet))
         self.schedule = Schedule(CONTACTS_HZ)
-        self.rows: list[np.ndarray] = []
 
     def record(self, t: float, wall: float) -> None:
         if not self.schedule.due(t):
@@ -109,11 +108,14 @@ class RebuiltContactRecorder(Recorder):
             return
         c = [bool(mask >> b & 1) for b in self.bits]
         self.log.write([f"{t:.6f}", mask, *(int(v) for v in c)])
-        self.rows.append(np.asarray(c, bool))
 
     def matrix(self) -> tuple[np.ndarray, np.ndarray]:
-        """(sample times (n,) s, contacts (n, feet) bool) of the rows the hub reported."""
-        m = np.asarray(self.rows, bool).reshape(-1, len(self.feet))
+        """(sample times (n,) s, contacts (n, feet) bool) of the rows the hub reported
+        (read back from the CSV)."""
+        if not self.feet:
+            return np.zeros(0), np.zeros((0, 0), bool)
+        a = read_back(self.log, self.feet)
+        m = a[~np.isnan(a).any(axis=1)] > 0.5
         return np.arange(len(m)) / CONTACTS_HZ, m
 
 
