@@ -13,7 +13,7 @@ Layout (``runs/<UTC stamp>-<label>/``)::
 Crash safety: events are flushed as they are written; CSV logs are flushed by
 ``RunDirectory.flush_if_due()`` (the run loop calls it each step) and on close; JSON
 files are replaced atomically (temp file, fsync, rename; the live summary of each flush
-without the fsync), so a reader never sees half of one. A new directory appears whole (made under a temporary name, then renamed).
+in a thread of its own, without the fsync), so a reader never sees half of one. A new directory appears whole (made under a temporary name, then renamed).
 A full disk: the directory holds ``RESERVE_BYTES`` in ``.reserve`` from its start and
 gives them back when a write fails (``release_reserve``), so the run's last event and
 its final summary still fit; closing a log on a full disk loses only what did not fit.
@@ -29,6 +29,7 @@ import platform
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -45,8 +46,69 @@ RESERVE_BYTES = 256 * 1024  # the summary and the last events, many times over
 def write_json_atomic(path: Path, data: Any, sync: bool = True) -> None:
     """Replace ``path`` with ``data`` as JSON so that readers see the old or new file
     (``sync``: fsync it, as ``firmware_bridge.eeprom_store.write_atomic``)."""
-    text = json.dumps(data, indent=2, sort_keys=False, default=_json_default) + "\n"
-    write_atomic(path, text.encode(), sync)
+    write_atomic(path, _json_bytes(data), sync)
+
+
+def _json_bytes(data: Any) -> bytes:
+    return (json.dumps(data, indent=2, sort_keys=False, default=_json_default) + "\n").encode()
+
+
+class _LiveWriter:
+    """Replaces one file with the latest payload given, in a thread of its own, so the
+    caller never waits for the disk: on ext4 the rename over the old file starts the
+    new one's writeback and blocked the world's loop for milliseconds every flush.
+
+    Atomic as ``write_atomic`` (no fsync). Payloads given while one is being written
+    are coalesced to the latest. An error in the thread is raised by the next ``put``
+    (or ``drain(raise_error=True)``), so a full disk still reaches the run loop.
+    """
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._cond = threading.Condition()
+        self._pending: bytes | None = None
+        self._busy = False
+        self._error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+
+    def put(self, payload: bytes) -> None:
+        with self._cond:
+            if self._error is not None:
+                e, self._error = self._error, None
+                raise e
+            self._pending = payload
+            self._cond.notify_all()
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="live-summary", daemon=True)
+            self._thread.start()
+
+    def drain(self, raise_error: bool = False) -> None:
+        """Wait until every payload given is on disk (or failed); ``raise_error``:
+        raise the thread's error now rather than at the next ``put``."""
+        with self._cond:
+            while self._pending is not None or self._busy:
+                self._cond.wait()
+            e = self._error
+            if raise_error:
+                self._error = None
+        if raise_error and e is not None:
+            raise e
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while self._pending is None:
+                    self._cond.wait()
+                payload, self._pending, self._busy = self._pending, None, True
+            try:
+                write_atomic(self.path, payload, sync=False)
+            except BaseException as e:   # handed to the caller's thread
+                with self._cond:
+                    self._error = e
+            finally:
+                with self._cond:
+                    self._busy = False
+                    self._cond.notify_all()
 
 
 def _json_default(o: Any) -> Any:
@@ -161,6 +223,7 @@ class RunDirectory:
         self._logs: dict[str, CsvLog] = {}
         self._last_flush = time.monotonic()
         self.summary: dict[str, Any] = {"status": "running", "interrupted": True}
+        self._live: _LiveWriter | None = None
         # A new directory appears whole, with its summary: made under a temporary name
         # and renamed, so a kill at any moment leaves none or one that says "running".
         final = self.path
@@ -221,6 +284,8 @@ class RunDirectory:
 
     def write_summary(self, **updates: Any) -> None:
         self.summary.update(updates)
+        if self._live is not None:
+            self._live.drain()       # a live write in flight must not land after this one
         write_json_atomic(self.path / "summary.json", self.summary)
 
     # -- flushing ----------------------------------------------------------------
@@ -237,11 +302,14 @@ class RunDirectory:
         for log in self._logs.values():
             log.flush()
         if live_summary is not None:
-            # no fsync for the live summary: it is rewritten every flush, a killed run
-            # loses nothing without it, and two fsyncs a flush stalled the world's loop
-            # (about 5 % of its time); the final summary is synced
+            # written in the background without fsync: it is rewritten every flush and a
+            # killed run loses nothing without it, while the fsyncs and the rename
+            # stalled the world's loop (about 5 % of its time); the final summary is
+            # written in this thread and synced
             self.summary.update(live_summary)
-            write_json_atomic(self.path / "summary.json", self.summary, sync=False)
+            if self._live is None:
+                self._live = _LiveWriter(self.path / "summary.json")
+            self._live.put(_json_bytes(self.summary))
 
     def close(self, summary: dict[str, Any], interrupted: bool) -> None:
         """Close every log and write the final summary."""

@@ -137,7 +137,8 @@ class MocapRecorder:
                                    self.rig.rate_hz, take_name=self.out_dir.name,
                                    rigid_body=(self.markers.rigid_body_name
                                                if len(self.markers.rigid_body) else None),
-                                   up=up)
+                                   # half a second of frames a write, as the run's logs
+                                   up=up, flush_every=max(1, round(self.rig.rate_hz / 2)))
         self.stats = ErrorStats(self.markers.names)
         self.period = 1.0 / self.rig.rate_hz
         self.next_time: float | None = None

@@ -28,6 +28,36 @@ def test_summary_says_running_until_closed(tmp_path):
     assert ev[0]["kind"] == "firmware_start" and ev[0]["pid"] == 1
 
 
+def test_the_live_summary_is_written_in_the_background_and_the_final_one_wins(tmp_path):
+    rd = RunDirectory(tmp_path, label="t")
+    for k in range(50):                       # faster than the disk: coalesced
+        rd.flush({"sim_time_s": k})
+    rd._live.drain()
+    s = json.loads((rd.path / "summary.json").read_text())
+    assert s["status"] == "running" and s["sim_time_s"] == 49
+    rd.flush({"sim_time_s": 50})              # one in flight when the run ends
+    rd.close({"distance_m": 0.1}, interrupted=False)
+    s = json.loads((rd.path / "summary.json").read_text())
+    assert s["status"] == "completed" and s["sim_time_s"] == 50
+    assert sorted(p.name for p in rd.path.iterdir()) == ["events.jsonl", "summary.json"]
+
+
+def test_a_failed_live_summary_write_is_raised_by_the_next_flush(tmp_path, monkeypatch):
+    import bench.run_dir as run_dir
+
+    rd = RunDirectory(tmp_path, label="t")
+
+    def full(path, payload, sync=True):
+        raise OSError(28, "No space left on device", str(path))
+
+    monkeypatch.setattr(run_dir, "write_atomic", full)
+    rd.flush({"sim_time_s": 1})
+    rd._live.drain()                          # the thread has failed
+    with pytest.raises(OSError) as e:
+        rd.flush({"sim_time_s": 2})
+    assert run_dir.disk_full(e.value)
+
+
 def test_a_sigkill_loses_at_most_the_flush_interval_of_each_log(tmp_path):
     # A child writes timestamped rows with the default flush interval (0.5 s) and tells
     # us on its stdout (a pipe, which outlives it) each row it wrote. Killed -9, its log
