@@ -7,7 +7,8 @@ From ``trials.csv`` (each fault trial has ``fault``, ``survived``, ``detected``,
   less this trial's;
 - ``recovery_s``: from the fault's start to the head moving forward again at half the
   baseline's speed (1 s windows); 0 when it never fell below, empty when it never came
-  back (stopped, or crawling).
+  back (stopped, or crawling). Both tracks end where the run's gait window does
+  (``gait_window_s``): the robot standing through the firmware's shutdown is no fault's.
 
 Writes ``fault_trials.csv`` (one row a fault trial), ``faults.csv`` (one row a fault
 condition: trials, the fractions that survived, were detected and kept running, the
@@ -28,11 +29,20 @@ RECOVERED = 0.5         # of the baseline's speed
 
 
 def _speed_curve(rd: Path, yaw0: float):
+    """(sim time, forward displacement) of the head up to the end of the gait window."""
+    import json
+
     import pandas as pd
 
     from bench import analysis
 
     truth = pd.read_csv(rd / "truth.csv", usecols=["sim_time", "head_x", "head_y"])
+    try:
+        end = json.loads((rd / "summary.json").read_text())["gait_window_s"][1]
+    except (OSError, KeyError, TypeError, ValueError, IndexError):
+        end = None
+    if end is not None:
+        truth = truth[truth["sim_time"] <= end + 1e-9]
     t = truth["sim_time"].to_numpy()
     fwd = analysis.forward_displacement(truth[["head_x", "head_y"]].to_numpy(), yaw0)
     return t, fwd
