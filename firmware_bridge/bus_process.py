@@ -37,7 +37,7 @@ import subprocess
 import sys
 import threading
 import time
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from .errors import MerbenchError, TransportError
 from .timing import lock_memory, realtime_scheduling
@@ -173,16 +173,30 @@ def child_main(argv: list[str] | None = None) -> int:
     hub = by_id.get(serve.get("hub"))
     if isinstance(hub, ContactHubDevice):
         hub.state_source = seam.contact_state
+    lockstep = serve.get("lockstep")
+    if lockstep is not None:                     # the host of a pipelined lockstep run
+        from .vtime import pipeline
+
+        try:
+            sock = pipeline.connect(lockstep["socket"])
+        except OSError as e:
+            _say({"error": f"lockstep: cannot reach the world ({e})"})
+            return 2
     _say({"serving": True})                      # mapped: the parent may unlink the file
 
     engine = CountingEngine(BusEngine(devices, clock))
     capture = None
+    host_box: list[Any] = []
+    bus_clock = (lambda: host_box[0].time()) if lockstep is not None else time.monotonic
     if serve.get("capture"):
+        repeatable = lockstep is not None        # no wall-clock fields in a lockstep capture
         capture = CaptureWriter(serve["capture"], started=serve.get("capture_started",
                                 time.monotonic()), baud=spec.baud, timing=args.timing,
-                                transport=transport.description, devices=device_models(devices))
+                                wall_stamp=not repeatable,
+                                transport="pty" if repeatable else transport.description,
+                                devices=device_models(devices))
     bus = Bus(transport, engine, timing=args.timing, baud=spec.baud,
-              ignore_baud=args.ignore_baud, capture=capture)
+              ignore_baud=args.ignore_baud, capture=capture, clock=bus_clock)
     bus.tick_interval = IDLE_S
     from .bus_faults import BusFaults
 
@@ -209,11 +223,7 @@ def child_main(argv: list[str] | None = None) -> int:
                     expired[k] = e
                     seam.set_watchdog_expired(k, e)
             seam.set_bus_counts(bus.requests, engine.replies, engine.errors)
-        if bus.latency.late:
-            for _, lateness in bus.latency.take_late():
-                late[0] += 1
-                if late[0] <= LATE_EVENTS or late[0] % 100 == 0:
-                    _say({"event": late_reply_event(seam.clock(), lateness, late[0])})
+        report_late()
         if 0 in ready:
             line = _read_line(0, buf)
             while line is not None:
@@ -227,12 +237,31 @@ def child_main(argv: list[str] | None = None) -> int:
                 line = _next_line(buf)
         return True
 
+    def report_late() -> None:
+        if bus.latency.late:
+            for _, lateness in bus.latency.take_late():
+                late[0] += 1
+                if late[0] <= LATE_EVENTS or late[0] % 100 == 0:
+                    _say({"event": late_reply_event(seam.clock(), lateness, late[0])})
+
     try:
-        bus.serve_forever(stop, idle=IDLE_S, watch=(0,), after=after)
+        if lockstep is not None:
+            from .vtime.channel import Channel
+
+            host = pipeline.LockstepHost(
+                sock, Channel.attach(lockstep["channel"]), bus, seam, slots,
+                lambda: (bus.requests, engine.replies, engine.errors), faults,
+                lockstep["dt_ns"], stop_fd=0, stopped=stop.is_set, after=report_late,
+                watchdog_s=lockstep["watchdog_s"], startup_s=lockstep["startup_s"],
+                pace_idle=lockstep["pace_idle"])
+            host_box.append(host)
+            host.run()
+        else:
+            bus.serve_forever(stop, idle=IDLE_S, watch=(0,), after=after)
         # last replies still due go out before the port closes
         end = time.monotonic() + 0.05
         while bus.next_deadline() is not None and time.monotonic() < end:
-            bus.service(time.monotonic())
+            bus.service(bus_clock())
     finally:
         seam.set_bus_counts(bus.requests, engine.replies, engine.errors)
         bus.close()
@@ -265,6 +294,9 @@ class BusProcess:
         self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      text=True, bufsize=1)
         self.stats: dict[str, Any] = {}
+        #: where faults go instead of the child's stdin (a lockstep clock applies them
+        #: at a step boundary of virtual time, the same in every run)
+        self.route: Callable[[dict[str, Any]], None] | None = None
         self._out = b""                       # what events() read and did not parse
         self._lines: list[str] = []           # whole lines it left for stop()
         self.pending_events: list[dict[str, Any]] = []   # events found by stop()
@@ -293,13 +325,15 @@ class BusProcess:
 
     def serve(self, seam_path: str | os.PathLike, slots: list[int], hub: int | None,
               capture: str | os.PathLike | None, capture_started: float,
-              fault_seed: int = 0) -> None:
+              fault_seed: int = 0, options: dict[str, Any] | None = None) -> None:
         """Start serving: seam slot k is the servo ``slots[k]`` (``fault_seed``: the
-        random choices of scripted faults, ``bus_faults``)."""
+        random choices of scripted faults, ``bus_faults``; ``options``: the run clock's
+        additions to the serve message, e.g. lockstep's, ``Clock.bus_serve_options``)."""
         self.proc.stdin.write(json.dumps({"serve": {
             "seam": str(seam_path), "slots": list(slots), "hub": hub,
             "capture": None if capture is None else str(capture),
-            "capture_started": capture_started, "fault_seed": fault_seed}}) + "\n")
+            "capture_started": capture_started, "fault_seed": fault_seed,
+            **(options or {})}}) + "\n")
         self.proc.stdin.flush()
         msg = self._message(30.0)
         if not msg or not msg.get("serving"):
@@ -338,6 +372,9 @@ class BusProcess:
         self._tell({"fault_end": n})
 
     def _tell(self, msg: dict[str, Any]) -> None:
+        if self.route is not None:           # the clock carries it, at its own instant
+            self.route(msg)
+            return
         try:
             self.proc.stdin.write(json.dumps(msg) + "\n")
             self.proc.stdin.flush()

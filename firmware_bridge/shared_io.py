@@ -200,12 +200,7 @@ class SharedSeam:
     # -- commands: bus side writes, physics side reads -----------------------------------
     def publish_command(self, slot: int, cmd: ServoCommand) -> None:
         """Bus side: slot's command changed."""
-        h = self._h
-        base = self._cmd_off + slot * (1 + _NC)
-        seq = h[base]
-        h[base] = seq + 1.0                                   # odd: being written
-        _ROW.pack_into(self._mm, 8 * (base + 1), *pack_command(cmd))
-        h[base] = seq + 2.0
+        self.publish_command_values(slot, pack_command(cmd))
 
     def command_version(self, slot: int) -> int:
         """How many times the slot's command has been published."""
@@ -321,6 +316,38 @@ class SharedSeam:
         st = ContactState(mask=int(vals[0]), touchdowns=tuple(int(v) for v in vals[1:]))
         self._contact_cache = (seq, st)
         return st
+
+    # -- whole snapshots: the pipelined lockstep's barrier (docs/clocks.md) -------------
+    def snapshot(self) -> bytes:
+        """Physics side: what the bus side reads, as one message: sim time, every
+        slot's state, the contacts (the physics is their only writer, in this process,
+        so the copy is whole)."""
+        w = self._words
+        return (w[_H_TIME:_H_TIME + 1].tobytes() + self._states.tobytes()
+                + self._contacts.tobytes())
+
+    def load_snapshot(self, data: bytes) -> None:
+        """Bus side: publish a ``snapshot`` of the physics side's seam into this one, as
+        its physics would (the devices read it from here until the next)."""
+        v = np.frombuffer(data, dtype=np.float64)
+        ns = self._states.size
+        self._h[_H_TIME] = v[0]
+        self._write_block(self._state_seq, self._states, v[1:1 + ns].reshape(self._states.shape))
+        self._write_block(self._contact_seq, self._contacts, v[1 + ns:])
+
+    def snapshot_size(self) -> int:
+        """Bytes of a ``snapshot``."""
+        return 8 * (1 + self._states.size + self._contacts.size)
+
+    def publish_command_values(self, slot: int, values) -> None:
+        """Physics side of a pipelined lockstep: a command the bus side packed
+        (``pack_command``), as if its bus had published it here."""
+        h = self._h
+        base = self._cmd_off + slot * (1 + _NC)
+        seq = h[base]
+        h[base] = seq + 1.0                                   # odd: being written
+        _ROW.pack_into(self._mm, 8 * (base + 1), *values)
+        h[base] = seq + 2.0
 
     # -- flags: bus side writes -----------------------------------------------------------
     def set_watchdog_expired(self, slot: int, expired: bool) -> None:

@@ -102,6 +102,11 @@ class Clock(ABC):
         """Contract 3: extra arguments for ``python -m firmware_bridge.bus_process``."""
         return []
 
+    def bus_serve_options(self, seam: Any) -> dict[str, Any]:
+        """Contract 3: additions to the serve message of a bus in its own process, given
+        the world's seam (``firmware_bridge.bus_process``; lockstep's host lives there)."""
+        return {}
+
     def bus_time(self) -> Callable[[], float]:
         """Contract 3: the time (s) a bus in the world's process schedules replies on."""
         return time.monotonic

@@ -143,7 +143,8 @@ class Rig:
         self.seam = SharedSeam.create(len(w.joint_names))
         w.attach_seam(self.seam)
         self.bus.serve(self.seam.path, list(w.servo_ids), self.robot.hub_id, capture,
-                       capture_started=started, fault_seed=fault_seed)
+                       capture_started=started, fault_seed=fault_seed,
+                       options=self.clock.bus_serve_options(self.seam))
         self.seam.unlink()
 
     def start_firmware(self, command: str, log_path: str | Path,

@@ -13,6 +13,7 @@ Times here are integer nanoseconds of virtual time since the run's start.
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import importlib.util
 import mmap
 import os
@@ -34,6 +35,11 @@ RUNNING, QUIET, EXITED, NOT_STARTED = 0, 1, 2, 3  # Channel.wait()
 #: against every time the firmware keeps (the SDK's 34 ms packet timeout, a 10 ms
 #: control period); docs/clocks.md has the measurements.
 DEFAULT_POLL_COST_NS = 5_000
+#: Wall ns either side of the channel spins before it sleeps on a futex: a wake-up after
+#: a sleep costs tens of microseconds of scheduler latency, a spin none, but only while
+#: the two sides run on different CPUs (a spin on the CPU of the side it waits for
+#: delays it instead).
+DEFAULT_SPIN_NS = 30_000
 #: Virtual MONOTONIC and REALTIME at the start of a lockstep run: fixed, so that two
 #: runs compute exactly the same deadlines (2023-11-14T22:13:20Z for the wall clock).
 MONO_BASE_NS = 1_000 * 10**9
@@ -51,9 +57,37 @@ def shim_path() -> Path:
     return Path(spec.origin)
 
 
+STALE = ("the virtual-time shim was built from an older merbench (its shim.c has changed "
+         "since: a git pull?); rebuild it: pip install -e .")
+
+
+def check_fresh(lib: ctypes.CDLL, source: Path | None = None) -> None:
+    """Refuse a shim built from another ``shim.c`` than the one beside this module (an
+    editable install after ``git pull``), in one line, instead of an undefined symbol
+    later. A wheel ships no source: nothing to compare, nothing refused.
+
+    Raises:
+        MerbenchError: the build is stale (or older than its source stamp).
+    """
+    source = Path(__file__).with_name("shim.c") if source is None else source
+    if not source.exists():
+        return
+    try:
+        fn = lib.mc_source_sha
+    except AttributeError:                   # built before the stamp existed
+        raise MerbenchError(STALE) from None
+    fn.restype = ctypes.c_char_p
+    if fn().decode() != hashlib.sha256(source.read_bytes()).hexdigest():
+        raise MerbenchError(STALE)
+
+
 def _lib() -> ctypes.CDLL:
     lib = ctypes.CDLL(str(shim_path()))
+    check_fresh(lib)
     i64, vp = ctypes.c_int64, ctypes.c_void_p
+    lib.mc_host_set_spin.argtypes = [vp, i64]
+    lib.mc_host_version.argtypes = [vp]
+    lib.mc_host_version.restype = ctypes.c_int
     lib.mc_size.restype = ctypes.c_size_t
     lib.mc_host_init.argtypes = [vp, ctypes.c_int, i64, ctypes.c_double, ctypes.c_double,
                                  i64, i64, ctypes.c_uint64]
@@ -92,28 +126,48 @@ class Channel:
     """
 
     def __init__(self, mode: int, *, poll_cost_ns: int = DEFAULT_POLL_COST_NS,
-                 cpu_scale: float = 0.0, scale: float = 1.0, port: str | os.PathLike | None = None):
+                 cpu_scale: float = 0.0, scale: float = 1.0, port: str | os.PathLike | None = None,
+                 spin_ns: int = DEFAULT_SPIN_NS, _attach: str | os.PathLike | None = None):
         self.mode = mode
         self._lib = _lib()
         size = self._lib.mc_size()
-        root = "/dev/shm" if os.path.isdir("/dev/shm") else None
-        fd, name = tempfile.mkstemp(prefix="merbench-vtime-", dir=root)
+        if _attach is None:
+            root = "/dev/shm" if os.path.isdir("/dev/shm") else None
+            fd, name = tempfile.mkstemp(prefix="merbench-vtime-", dir=root)
+        else:
+            fd, name = os.open(_attach, os.O_RDWR), str(_attach)
         self.path = Path(name)
         try:
-            os.ftruncate(fd, size)
+            if _attach is None:
+                os.ftruncate(fd, size)
+            elif os.fstat(fd).st_size != size:
+                raise MerbenchError(f"{name}: not a control block of this shim")
             self._map = mmap.mmap(fd, size)
         finally:
             os.close(fd)
         self._buf = (ctypes.c_char * size).from_buffer(self._map)
         self._p = ctypes.c_void_p(ctypes.addressof(self._buf))
-        rdev = os.stat(port).st_rdev if port is not None else 0
-        self._lib.mc_host_init(self._p, mode, int(poll_cost_ns), float(cpu_scale), float(scale),
-                               MONO_BASE_NS, REAL_BASE_NS, rdev)
+        if _attach is None:
+            rdev = os.stat(port).st_rdev if port is not None else 0
+            self._lib.mc_host_init(self._p, mode, int(poll_cost_ns), float(cpu_scale),
+                                   float(scale), MONO_BASE_NS, REAL_BASE_NS, rdev)
+            self._lib.mc_host_set_spin(self._p, int(spin_ns))
         self.poll_cost_ns = int(poll_cost_ns)
         self.cpu_scale = float(cpu_scale)
         self.scale = float(scale)
         self._closed = False
+        self._owner = _attach is None
         self._take_buf = ctypes.create_string_buffer(65536)
+
+    @classmethod
+    def attach(cls, path: str | os.PathLike) -> "Channel":
+        """Map the lockstep block another process made (its host side runs here: the
+        bus process of a pipelined lockstep run). ``close`` leaves the file to its maker."""
+        return cls(LOCKSTEP, _attach=path)
+
+    def set_spin(self, ns: int) -> None:
+        """Wall ns either side spins before it sleeps (``DEFAULT_SPIN_NS``; 0: never)."""
+        self._lib.mc_host_set_spin(self._p, int(ns))
 
     def env(self, base: dict[str, str] | None = None) -> dict[str, str]:
         """The environment variables that put a firmware under this channel:
@@ -232,8 +286,9 @@ class Channel:
             return
         self.off()
         self._closed = True
-        try:
-            self.path.unlink()
-        except OSError:
-            pass
+        if self._owner:
+            try:
+                self.path.unlink()
+            except OSError:
+                pass
         # the mapping stays until the object goes: ctypes holds a view of it

@@ -36,14 +36,19 @@ class FirmwareHung(MerbenchError):
 
 
 def _gone(pid: int) -> bool:
-    """The child has exited (a zombie not yet reaped, or reaped)."""
+    """The process has exited (a zombie not yet reaped, or reaped); ``pid`` need not be
+    a child of this process (the bus process hosts a firmware the world started)."""
     try:
         return os.waitid(os.P_PID, pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is not None
     except ChildProcessError:
-        return True
+        try:
+            with open(f"/proc/{pid}/stat", "rb") as f:
+                return f.read().rpartition(b")")[2][1:2] in (b"Z", b"X")
+        except OSError:
+            return True
 
 
-def _await_exit(pid: int, timeout_s: float = 2.0) -> None:
+def await_exit(pid: int, timeout_s: float = 2.0) -> None:
     end = time.monotonic() + timeout_s
     while not _gone(pid) and time.monotonic() < end:
         time.sleep(50e-6)
@@ -146,7 +151,7 @@ class Lockstep:
                 self._started = True
                 self.exited = not self.pace_idle
                 for pid in self.pids:             # its exit is seen at this instant
-                    _await_exit(pid)
+                    await_exit(pid)
                 return r
             waited = time.monotonic() - t0
             if r == NOT_STARTED and not self._started:

@@ -47,14 +47,16 @@
 #include <unistd.h>
 
 #define MC_MAGIC 0x4d455654u /* "MEVT" */
-#define MC_VERSION 3u
+#define MC_VERSION 4u
 #define MC_SLOTS 64
 #define MC_FDS 4096
 #define MC_RING 65536
 #define DRAIN_BYTES 1024 /* the pty's copy is dropped this often: well inside its 4 kB line buffer */
 #define MC_NEVER INT64_MAX
 #define NS 1000000000LL
-#define SPIN_NS 30000   /* wall ns either side spins before it sleeps on a futex */
+#ifndef MC_SOURCE_SHA
+#define MC_SOURCE_SHA "" /* setup.py stamps the sha256 of this file: a stale build is told */
+#endif
 
 enum { MODE_OFF = 0, MODE_LOCKSTEP = 1, MODE_SCALED = 2 };
 enum { SLOT_FREE = 0, SLOT_RUNNING = 1, SLOT_BLOCKED = 2, SLOT_EXITED = 3 };
@@ -97,6 +99,8 @@ struct mc_shared {
     _Atomic int64_t unblocked;    /* unblocked clock reads and polls charged */
     _Atomic int64_t charged_cpu;  /* ns of CPU time charged (cpu_scale) */
     _Atomic uint64_t signals;     /* signal handlers the firmware has run to the end */
+    int64_t spin_ns;              /* wall ns either side spins before it sleeps on a futex:
+                                   * worth it only when the two run on different CPUs */
     struct mc_slot slots[MC_SLOTS];
     uint8_t fw_ring[MC_RING];     /* what the firmware wrote, at fw_tx modulo MC_RING */
     uint8_t bus_ring[MC_RING];    /* what the bus wrote, at bus_tx modulo MC_RING */
@@ -259,7 +263,7 @@ static int block_until(int64_t deadline, int port) {
     futex(&sh->changed, FUTEX_WAKE, INT32_MAX, NULL);
     /* spin a little first: the bench usually answers within tens of microseconds, and a
      * futex wake-up costs about as much again in scheduler latency */
-    int64_t spin_end = real_ns(CLOCK_MONOTONIC) + SPIN_NS;
+    int64_t spin_end = real_ns(CLOCK_MONOTONIC) + sh->spin_ns;
     while (atomic_load(&s->wake) == seq && real_ns(CLOCK_MONOTONIC) < spin_end)
         __builtin_ia32_pause();
     struct timespec ts = {0, 100000000};
@@ -392,9 +396,16 @@ static size_t take(int fd, void *buf, size_t n) {
     return k;
 }
 
+/* Every datagram the bench has counted has been read: one the kernel holds beyond them
+ * was sent for a later instant (the world steps ahead of the firmware), so it is not
+ * readable yet. */
+static int udp_drained(void) {
+    return atomic_load(&sh->udp_tx) <= atomic_load(&sh->udp_rx);
+}
+
 /* Wait (capped) until a datagram the bench has sent is readable on `fd`. */
 static void await_udp(int fd) {
-    if (atomic_load(&sh->udp_tx) <= atomic_load(&sh->udp_rx)) return;
+    if (udp_drained()) return;
     struct pollfd p = {fd, POLLIN, 0};
     r_poll(&p, 1, 20);
 }
@@ -404,6 +415,7 @@ static void await_udp(int fd) {
 struct wait_set {
     int port;       /* 1: the set includes reading the port */
     int port_fd;
+    int udp;        /* 1: the set includes reading a UDP socket */
 };
 
 /* A wait on descriptors with a virtual timeout (ns, -1: none). `probe` polls them with a
@@ -443,11 +455,12 @@ struct poll_ctx { struct pollfd *fds; nfds_t n; };
 static int poll_probe(void *c, struct wait_set *ws) {
     struct poll_ctx *p = c;
     int n = r_poll(p->fds, p->n, 0);
-    if (n < 0 || !ws->port) return n;
+    if (n < 0 || !(ws->port || ws->udp)) return n;
     n = 0;
-    int avail = port_avail() > 0;
+    int avail = ws->port && port_avail() > 0, drained = udp_drained();
     for (nfds_t i = 0; i < p->n; i++) {
-        if (p->fds[i].fd == ws->port_fd && (p->fds[i].events & POLLIN)) {
+        if (drained && kind(p->fds[i].fd) == 2) p->fds[i].revents &= ~(POLLIN | POLLRDNORM);
+        if (ws->port && p->fds[i].fd == ws->port_fd && (p->fds[i].events & POLLIN)) {
             p->fds[i].revents &= ~(POLLIN | POLLRDNORM);
             if (avail) p->fds[i].revents |= POLLIN | (p->fds[i].events & POLLRDNORM);
         }
@@ -456,11 +469,11 @@ static int poll_probe(void *c, struct wait_set *ws) {
     return n;
 }
 static void poll_set(struct pollfd *fds, nfds_t n, struct wait_set *ws) {
-    ws->port = 0;
+    ws->port = ws->udp = 0;
     for (nfds_t i = 0; i < n; i++) {
         int k = kind(fds[i].fd);
         if (k == 1 && (fds[i].events & POLLIN)) { ws->port = 1; ws->port_fd = fds[i].fd; }
-        if (k == 2 && (fds[i].events & POLLIN)) await_udp(fds[i].fd);
+        if (k == 2 && (fds[i].events & POLLIN)) { ws->udp = 1; await_udp(fds[i].fd); }
     }
 }
 
@@ -473,7 +486,11 @@ static int sel_probe(void *c, struct wait_set *ws) {
     if (s->e) *s->e = s->e0;
     struct timeval tv = {0, 0};
     int n = r_select(s->nfds, s->r, s->w, s->e, &tv);
-    if (n < 0 || !ws->port) return n;
+    if (n < 0) return n;
+    if (ws->udp && s->r && udp_drained())
+        for (int fd = 0; fd < s->nfds && fd < FD_SETSIZE; fd++)
+            if (FD_ISSET(fd, s->r) && kind(fd) == 2) { FD_CLR(fd, s->r); n--; }
+    if (!ws->port) return n;
     int was = FD_ISSET(ws->port_fd, s->r) != 0, is = port_avail() > 0;
     if (was && !is) { FD_CLR(ws->port_fd, s->r); n--; }
     if (!was && is) { FD_SET(ws->port_fd, s->r); n++; }
@@ -484,12 +501,12 @@ static void sel_init(struct sel_ctx *s, int nfds, fd_set *r, fd_set *w, fd_set *
     if (r) s->r0 = *r;
     if (w) s->w0 = *w;
     if (e) s->e0 = *e;
-    ws->port = 0;
+    ws->port = ws->udp = 0;
     for (int fd = 0; r && fd < nfds && fd < FD_SETSIZE; fd++) {
         if (!FD_ISSET(fd, r)) continue;
         int k = kind(fd);
         if (k == 1) { ws->port = 1; ws->port_fd = fd; }
-        if (k == 2) await_udp(fd);
+        if (k == 2) { ws->udp = 1; await_udp(fd); }
     }
 }
 
@@ -821,6 +838,12 @@ int close(int fd) {
     return r_close(fd);
 }
 
+static int nonblocking(int fd, int flags) {
+    if (flags & MSG_DONTWAIT) return 1;
+    int fl = fcntl(fd, F_GETFL);
+    return fl >= 0 && (fl & O_NONBLOCK);
+}
+
 static void count_udp(int fd, ssize_t r) {
     if (r >= 0) atomic_fetch_add(&sh->udp_rx, 1);
     (void)fd;
@@ -829,6 +852,7 @@ static void count_udp(int fd, ssize_t r) {
 ssize_t recvfrom(int fd, void *buf, size_t n, int flags, struct sockaddr *a, socklen_t *l) {
     if (!active() || cur_mode() != MODE_LOCKSTEP || kind(fd) != 2) return r_recvfrom(fd, buf, n, flags, a, l);
     enter();
+    if (udp_drained() && nonblocking(fd, flags)) { unblocked(); errno = EAGAIN; return -1; }
     await_udp(fd);
     ssize_t r = r_recvfrom(fd, buf, n, flags, a, l);
     if (r < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) { int e = errno; unblocked(); errno = e; }
@@ -844,6 +868,7 @@ ssize_t recv(int fd, void *buf, size_t n, int flags) {
 ssize_t recvmsg(int fd, struct msghdr *m, int flags) {
     if (!active() || cur_mode() != MODE_LOCKSTEP || kind(fd) != 2) return r_recvmsg(fd, m, flags);
     enter();
+    if (udp_drained() && nonblocking(fd, flags)) { unblocked(); errno = EAGAIN; return -1; }
     await_udp(fd);
     ssize_t r = r_recvmsg(fd, m, flags);
     if (r < 0 && (errno == EAGAIN || errno == EWOULDBLOCK)) { int e = errno; unblocked(); errno = e; }
@@ -978,8 +1003,19 @@ void mc_host_init(void *p, int m, int64_t poll_cost, double cpu_scale, double sc
         s->scaled_origin = real_ns(CLOCK_MONOTONIC);
         s->scaled_real_origin = real_ns(CLOCK_REALTIME);
     }
+    s->spin_ns = 30000;
     for (int i = 0; i < MC_SLOTS; i++) s->slots[i].deadline = MC_NEVER;
 }
+
+/* How long either side spins before it sleeps (wall ns; 0: never spin). */
+void mc_host_set_spin(void *p, int64_t ns) { ((struct mc_shared *)p)->spin_ns = ns; }
+
+/* The sha256 of the shim.c this library was built from ("" when built without it): the
+ * bench compares it with the source beside it and refuses a stale build in one line. */
+const char *mc_source_sha(void) { return MC_SOURCE_SHA; }
+
+/* The block's layout version: a block made by another build is refused. */
+int mc_host_version(void *p) { return (int)((struct mc_shared *)p)->version; }
 
 static int thread_alive(int pid, int tid) {
     if (syscall(SYS_tgkill, pid, tid, 0) != 0 && errno == ESRCH) return 0;
@@ -1035,7 +1071,7 @@ int mc_host_wait(void *p, int64_t timeout_ns) {
             if (!reaped) { reap(s); reaped = 1; continue; }
             return atomic_load(&s->registered) ? 0 : 3;
         }
-        if (spun < SPIN_NS) {          /* see block_until: spin before sleeping */
+        if (spun < s->spin_ns) {       /* see block_until: spin before sleeping */
             int64_t t0 = real_ns(CLOCK_MONOTONIC);
             while (atomic_load(&s->changed) == seq && real_ns(CLOCK_MONOTONIC) - t0 < 20000)
                 __builtin_ia32_pause();
