@@ -2,11 +2,12 @@
 
 ``CommandDriver`` is a world whose bus devices (``bind_devices``) execute host-to-device
 bytes handed to it with their times, and never answer: whatever status packets they
-would send are dropped. Before the physics step from ``k dt`` to ``(k + 1) dt`` it
-executes every command stamped before ``(k + 1) dt``, on the devices' clock ``k dt``:
-exactly what the in-world bus of a ``--clock lockstep`` run did (``bench.run.
-lockstep_clock``), so replaying a lockstep run's capture on its terrain and start
-repeats its commands at the same steps.
+would send are dropped. It executes a command stamped in ``[k dt, (k + 1) dt)`` on the
+devices' clock ``k dt``, before the physics step from ``(k + ahead) dt``: with
+``ahead`` 1, exactly what a ``--clock lockstep`` run did (``bench.run.lockstep_clock``:
+pipelined, the world takes the commands given in a step's interval at the next
+boundary), so replaying a lockstep run's capture on its terrain and start repeats its
+commands at the same steps; with 0 (a capture from the wall clock), as soon as can be.
 
 ``replay_capture(capture, ...)`` replays a capture into a run directory (``meta.json``
 ``"kind": "replay"``, ``truth.csv``, ``servos.csv``, ``contacts.csv``, ``events.jsonl``,
@@ -47,10 +48,13 @@ class CommandDriver:
         start: (x, y, yaw) of the head, m, m, rad; None: the terrain's default start.
         seed: the world's seed.
         physics: the world's settings (a recorded run's, to repeat it).
+        ahead: steps between a command's interval and the step that takes it (1: as a
+            lockstep run; see the module docstring).
     """
 
     def __init__(self, robot: str, terrain: str, start: tuple[float, float, float] | None,
-                 seed: int = 0, physics: PhysicsSettings | None = None):
+                 seed: int = 0, physics: PhysicsSettings | None = None, ahead: int = 0):
+        self.ahead = int(ahead)
         self.robot = load_robot(robot)
         self.field = load_terrain(terrain)
         if start is not None:
@@ -61,17 +65,21 @@ class CommandDriver:
                            start=pose)
         w = self.world
         try:
-            self.engine = BusEngine(bind_devices(w, robot_bus_spec(robot), self.robot.hub_id),
-                                    w.clock)
+            # the devices see the command's own interval, k dt, whatever step takes it
+            clock = lambda: (w.steps - self.ahead) * w.dt  # noqa: E731
+            self.engine = BusEngine(bind_devices(w, robot_bus_spec(robot), self.robot.hub_id,
+                                                 clock=clock), clock)
         except BaseException:
             w.close()
             raise
         self.commands = 0
 
-    def step_to(self, t: float, recorders: Sequence[Recorder] = ()) -> None:
-        """Step until a command at sim time ``t`` s is due (``t < (k + 1) dt``)."""
+    def step_to(self, t: float, recorders: Sequence[Recorder] = (), ahead: int | None = None) -> None:
+        """Step until a command at sim time ``t`` s is due (``t < (k + 1) dt``: then
+        ``k + ahead`` steps taken; ``ahead`` None: the driver's)."""
         w = self.world
-        while (w.steps + 1) * w.dt <= t + 1e-12:
+        ahead = self.ahead if ahead is None else ahead
+        while (w.steps + 1 - ahead) * w.dt <= t + 1e-12:
             self.step(recorders)
 
     def step(self, recorders: Sequence[Recorder] = ()) -> None:
@@ -150,7 +158,9 @@ def replay_capture(capture: str | Path, *, robot: str | None = None, terrain: st
         s = meta["start"]
         start = (float(s["x"]), float(s["y"]), float(s["yaw"]))
     seed = int(meta.get("seed", 0)) if seed is None else seed
-    driver = CommandDriver(robot, terrain, start, seed=seed, physics=physics_from(meta))
+    lockstep = (meta.get("config") or {}).get("clock") == "lockstep"
+    driver = CommandDriver(robot, terrain, start, seed=seed, physics=physics_from(meta),
+                           ahead=1 if lockstep else 0)
     wall0 = time.monotonic()
     try:
         rd = RunDirectory(runs_root, label=f"replay-{driver.robot.name}-{driver.field.name}",
@@ -174,7 +184,7 @@ def replay_capture(capture: str | Path, *, robot: str | None = None, terrain: st
         end = recorded_end(capture)
         if end is None:
             end = (commands[-1][0] if commands else 0.0) + tail_s
-        driver.step_to(end, recorders)
+        driver.step_to(end, recorders, ahead=0)
         rd.events.emit("replay_end", commands=driver.commands)
         g = gait_figures(truth.path(), servos.goals(), contacts.matrix(), w.time,
                          driver.start[2], driver.robot.body_length)

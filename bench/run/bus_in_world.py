@@ -23,10 +23,12 @@ from firmware_bridge.engine import BusEngine
 from firmware_bridge.transports import open_transport
 
 
-def bind_devices(world: Any, spec, hub_id: int | None) -> list:
-    """The devices of bus ``spec`` on ``world``'s sim time, its servos bound to their
-    joints and its contact hub to the feet: a bus whose devices are the world's."""
-    devices = build_devices(spec, clock=world.clock)
+def bind_devices(world: Any, spec, hub_id: int | None,
+                 clock: Callable[[], float] | None = None) -> list:
+    """The devices of bus ``spec`` on ``world``'s sim time (or ``clock``), its servos
+    bound to their joints and its contact hub to the feet: a bus whose devices are the
+    world's."""
+    devices = build_devices(spec, clock=clock or world.clock)
     by_id = {d.id: d for d in devices}
     world.bind_servos({j: by_id[i] for j, i in zip(world.joint_names, world.servo_ids)
                        if isinstance(by_id.get(i), ServoDevice)})
