@@ -20,6 +20,7 @@ control rate within 0.1 % of 100 Hz, zero overruns; wall at most 2 x the floor's
 overruns; scaled:0.5 at or below the floor.
 
     python benchmarks/clocks.py [--duration 60] [--clocks lockstep,wall,scaled:0.5,scaled:2]
+    python benchmarks/clocks.py --clocks lockstep,lockstep@../old --repeat 3   # two versions
 """
 
 from __future__ import annotations
@@ -77,7 +78,8 @@ def handoff_round_trip(n: int = 2000, fifo: bool = True) -> float:
     """Wall seconds per virtual-time instant: a firmware that only sleeps 1 us, n times,
     under ``Lockstep`` with an idle bus (the floor of one firmware <-> bench hand-off),
     at the run's scheduling (``fifo``: this process at SCHED_FIFO 50 and the firmware at
-    49 when permitted, as ``merbench run --clock lockstep`` places them)."""
+    49 when permitted, both on one CPU, as ``merbench run --clock lockstep`` places the
+    bus process and the firmware; no spinning, as there)."""
     import os
 
     from firmware_bridge.timing import realtime_scheduling
@@ -90,13 +92,19 @@ def handoff_round_trip(n: int = 2000, fifo: bool = True) -> float:
 
     tr = open_transport("pty://")
     bus = Bus(tr, BusEngine([], time.monotonic), timing="fast")
-    ch = Channel(LOCKSTEP, port=tr.slave_path)
+    from bench.run.lockstep_clock import SPIN_NS
+
+    ch = Channel(LOCKSTEP, port=tr.slave_path, spin_ns=SPIN_NS)
     ls = Lockstep(ch, bus)
     code = f"import time\nfor _ in range({n}): time.sleep(1e-6)\n"
     rt = fifo and realtime_scheduling(50).startswith("SCHED_FIFO")
     p = subprocess.Popen([sys.executable, "-c", code], env={**os.environ, **ch.env()})
+    cpus = os.sched_getaffinity(0)
     if rt:
         os.sched_setscheduler(p.pid, os.SCHED_FIFO, os.sched_param(49))
+        one = {max(cpus)}
+        os.sched_setaffinity(0, one)
+        os.sched_setaffinity(p.pid, one)
     ls.run_until(1)                      # start-up, until the first sleep
     t0, e0 = time.perf_counter(), ls.events
     while p.poll() is None and ls.events - e0 < n - 10:
@@ -106,15 +114,25 @@ def handoff_round_trip(n: int = 2000, fifo: bool = True) -> float:
     p.wait()
     if rt:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setaffinity(0, cpus)
     bus.close()
     return dt / max(k, 1)
 
 
 def run(clock: str, duration: float, out: Path) -> dict:
+    """One ``merbench run`` under ``clock``; ``CLOCK@DIR`` runs it from the checkout
+    ``DIR`` instead (its shim built in place: ``python setup.py build_ext --inplace``),
+    to compare two versions of a clock in one benchmark run."""
+    clock, _, tree = clock.partition("@")
+    env = None
+    if tree:
+        import os
+
+        env = {**os.environ, "PYTHONPATH": str(Path(tree).resolve())}
     argv = [sys.executable, "-m", "bench.cli", "run", "--clock", clock, "--robot", ROBOT,
             "--terrain", TERRAIN, "--seed", str(SEED), "--duration", str(duration),
             "--distance", "0", "--no-edge-stop", "--out", str(out), "--quiet"]
-    p = subprocess.run(argv, capture_output=True, text=True)
+    p = subprocess.run(argv, capture_output=True, text=True, env=env, cwd=tree or None)
     if not (out / "summary.json").exists():
         raise SystemExit(f"{clock}: no summary (exit {p.returncode}): {p.stderr[-800:]}")
     s = json.loads((out / "summary.json").read_text())
@@ -143,13 +161,13 @@ def main() -> int:
             for c in clocks:
                 print(f"{c}: {args.duration:g} s of sim (run {r + 1} of {args.repeat}) ...",
                       flush=True)
-                s = run(c, args.duration, Path(tmp) / f"{c.replace(':', '_')}-{r}")
+                s = run(c, args.duration, Path(tmp) / f"{c.replace(':', '_').replace('/', '_')}-{r}")
                 speeds.setdefault(c, []).append((s["sim_time_s"] / s["wall_time_s"], r, s))
     for c, runs in speeds.items():          # the median-speed run of each clock
         runs.sort(key=lambda x: x[0])
         res[c] = runs[(len(runs) - 1) // 2][2]
     floor = None
-    paced = [c for c in clocks if c != "lockstep"]
+    paced = [c for c in clocks if not c.startswith("lockstep")]
     if paced and not args.no_floor:
         ref = res.get("wall") or res[paced[0]]
         steps = max(ref["physics_steps"], 1)
@@ -170,7 +188,7 @@ def main() -> int:
     for c, s in res.items():
         speed = s["sim_time_s"] / s["wall_time_s"]
         over = s["overruns"]
-        xf = "" if c == "lockstep" or not floor else f"{over / max(floor['over_2ms'], 1):.1f}"
+        xf = "" if c.startswith("lockstep") or not floor else f"{over / max(floor['over_2ms'], 1):.1f}"
         hz = s["achieved_hz"]
         err = "" if hz is None else f"{100 * (hz - s['requested_hz']) / s['requested_hz']:+.3f}%"
         cpu = s["cpu"]
@@ -187,25 +205,30 @@ def main() -> int:
             print(f"{c}: kept pace {s['kept_pace']}, achieved {s['achieved_scale']:g} x wall, "
                   f"firmware's clock {s['firmware_ahead_s']:.2f} s ahead of sim at the end, "
                   f"{s['resyncs']} resyncs, {s['lost_time_s']} s of wall given up")
-    if "lockstep" in res:
-        s = res["lockstep"]
+    for c, s in res.items():
+        if not c.startswith("lockstep"):
+            continue
         speed = s["sim_time_s"] / s["wall_time_s"]
-        print(f"\nlockstep: {speed:.2f} x real time (target >= 2.5), {speed / bare:.2f} of bare "
+        print(f"\n{c}: {speed:.2f} x real time (target >= 2.5), {speed / bare:.2f} of bare "
               f"stepping (target >= 0.5); shim: {s.get('shim', {})}")
-        # world and firmware take turns: their CPU per sim s bounds the speed an idle
-        # machine would give (hand-offs aside), whatever the load today
+        # CPU per sim s of each side: taking turns, a sim s costs their sum; pipelined
+        # (the world on one CPU, the bus and the firmware on the other), their max
         sim = max(s["sim_time_s"], 1e-9)
-        world, fw = s["cpu"]["bench_s"] / sim, (s["cpu"]["firmware_s"] or 0) / sim
-        print(f"lockstep serial CPU per sim s: world {world:.2f} s + firmware {fw:.2f} s = "
-              f"{world + fw:.2f} s, so at most {1 / (world + fw):.2f} x real time on an idle "
-              f"machine ({1 / (world + fw) / bare:.2f} of bare stepping); bare stepping "
-              f"alone is {1 / bare:.2f} s a sim s")
-        per_s = s.get("firmware_instants", 0) / max(s["sim_time_s"], 1e-9)
-        print(f"lockstep hand-off (firmware blocks, bench wakes it): {handoff * 1e6:.0f} us of "
-              f"wall at SCHED_FIFO when permitted ({handoff_normal * 1e6:.0f} us at normal "
-              f"priority); {per_s:.0f} instants per sim s, so hand-offs cost "
-              f"{handoff * per_s:.2f} wall s per sim s; a bus in a process of its own would "
-              "add a hop to each")
+        cpu = s["cpu"]
+        world, bus, fw = (cpu["bench_s"] / sim, (cpu.get("bus_s") or 0) / sim,
+                          (cpu["firmware_s"] or 0) / sim)
+        bound = max(world, bus + fw) if s.get("pipelined") else world + bus + fw
+        how = "pipelined: max(world, bus + firmware)" if s.get("pipelined") else \
+            "taking turns: world + firmware"
+        print(f"{c} CPU per sim s: world {world:.2f} s, bus {bus:.2f} s, firmware {fw:.2f} s; "
+              f"{how} = {bound:.2f} s, so at most {1 / bound:.2f} x real time on an idle "
+              f"machine ({1 / bound / bare:.2f} of bare stepping); bare stepping alone is "
+              f"{1 / bare:.2f} s a sim s")
+        per_s = s.get("firmware_instants", 0) / sim
+        print(f"{c} hand-off floor (firmware blocks, bench wakes it, no bus, no world): "
+              f"{handoff * 1e6:.0f} us of wall at SCHED_FIFO when permitted "
+              f"({handoff_normal * 1e6:.0f} us at normal priority); {per_s:.0f} instants per "
+              f"sim s, so {handoff * per_s:.2f} wall s per sim s")
     print("(figures from one run on this machine; it may be shared: compare rows, not runs)")
     return 0
 

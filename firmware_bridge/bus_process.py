@@ -28,6 +28,7 @@ simulation, as in one process.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import os
 import resource
@@ -158,7 +159,10 @@ def child_main(argv: list[str] | None = None) -> int:
     if not line or not line.strip():
         transport.close()
         return 0
-    serve = json.loads(line)["serve"]
+    serve = json.loads(line).get("serve")
+    if serve is None:                            # told to stop before serving
+        transport.close()
+        return 0
     seam = SharedSeam.attach(serve["seam"])
     seam_box.append(seam)
     by_id = {d.id: d for d in devices}
@@ -264,7 +268,12 @@ def child_main(argv: list[str] | None = None) -> int:
             bus.service(bus_clock())
     finally:
         seam.set_bus_counts(bus.requests, engine.replies, engine.errors)
-        bus.close()
+        try:
+            bus.close()
+        except OSError as e:
+            if e.errno not in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT):
+                raise
+            transport.close()                    # the capture's last lines had no room
         seam.close()
     me = resource.getrusage(resource.RUSAGE_SELF)
     _say({"stats": {"requests": bus.requests, "replies": engine.replies,

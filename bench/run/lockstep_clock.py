@@ -199,6 +199,8 @@ class LockstepClock(Clock):
                 await_exit(pid)
         elif iv.firmware == pipeline.HUNG and not self.released:
             raise FirmwareHung(iv.notes.get("hung", "the firmware hung"))
+        if "disk_full" in iv.notes:               # the bus's capture could not grow
+            raise OSError(*iv.notes["disk_full"])
         return Tick(wall=time.monotonic(), poll=tick.poll)
 
     def terminate_firmware(self, firmware: Any) -> None:

@@ -22,6 +22,8 @@ while the other side writes it.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
 import select
@@ -36,6 +38,7 @@ from .channel import Channel
 from .lockstep import FirmwareHung, Lockstep
 
 RUNNING, EXITED, HUNG = 0, 1, 2          # the firmware, in ``to_world``
+DISK_FULL = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)
 
 _HOST_HEAD = struct.Struct("<qqI")       # step, datagrams sent, bytes of controls
 _WORLD_HEAD = struct.Struct("<qqqBqqqHI")  # step, now, instants, firmware, 3 counters,
@@ -190,6 +193,13 @@ class LockstepHost:
         return to_world(k, self.ls.now, self.ls.events, self._firmware, self.counts(), flags,
                         cmds, notes)
 
+    def _drop_capture(self) -> None:
+        cap, self.bus.capture = self.bus.capture, None
+        for close in (getattr(cap, "close", None), getattr(getattr(cap, "_file", None), "close", None)):
+            if close is not None:
+                with contextlib.suppress(OSError):
+                    close()
+
     def _next(self) -> bytes | None:
         """The world's next message; None when it has gone or the parent says stop."""
         fds = [self.sock.fileno(), self.stop_fd]
@@ -233,6 +243,12 @@ class LockstepHost:
                     self._firmware, self.released = HUNG, True
                     notes = {"hung": str(e)}
                     self.ch.off()
+                except OSError as e:
+                    if e.errno not in DISK_FULL:
+                        raise
+                    # the capture could not grow: the world ends the run (disk full)
+                    notes = {"disk_full": [e.errno, e.strerror, e.filename]}
+                    self._drop_capture()
             if ls.exited and self._firmware == RUNNING:
                 self._firmware = EXITED
             self.after()

@@ -3,9 +3,9 @@ reference firmware on flat ground, from the same start, walks the same distance 
 5 % under ``wall``, ``scaled:0.5``, ``scaled:2`` and ``lockstep``.
 
 Each run is ``merbench run`` of the firmware's 1 s ease-in and one 2 s gait cycle (it
-exits by itself: ``--cycles 1``), open loop at A_p = 0. The paced runs go one after the
-other, so that they do not load each other; the lockstep run, which no load can change,
-goes beside them.
+exits by itself: ``--cycles 1``), open loop at A_p = 0. The runs go one after the
+other, so that they do not load each other (a lockstep run, pipelined, keeps both CPUs
+busy at real-time priority: beside it the paced runs fell behind and walked 5-13 % less).
 """
 
 from __future__ import annotations
@@ -28,16 +28,12 @@ def _run(out, clock):
 
 
 def test_the_walk_is_the_same_under_every_clock(tmp_path):
-    lockstep = _run(tmp_path / "lockstep", "lockstep")
     done = {}
-    for clock in ("wall", "scaled:0.5", "scaled:2"):
+    for clock in ("lockstep", "wall", "scaled:0.5", "scaled:2"):
         p = _run(tmp_path / clock, clock)
         log, _ = p.communicate(timeout=120)
         assert p.returncode == 0, f"{clock}: {log[-1500:]}"
         done[clock] = json.loads((tmp_path / clock / "summary.json").read_text())
-    log, _ = lockstep.communicate(timeout=120)
-    assert lockstep.returncode == 0, log[-1500:]
-    done["lockstep"] = json.loads((tmp_path / "lockstep" / "summary.json").read_text())
     for s in done.values():
         assert s["stop_reason"] == "firmware exited"
     ref = done["lockstep"]["distance_m"]

@@ -14,6 +14,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import pytest
 
@@ -156,6 +157,70 @@ def c_client(tmp_path_factory):
 
 def test_the_shim_is_built_on_install():
     assert shim_path().is_file()
+
+
+def test_a_stale_shim_is_refused_in_one_line(tmp_path):
+    """An editable install whose shim.c moved on (a git pull) since its build is told to
+    rebuild, in one line, instead of failing later on an undefined symbol; a build
+    older than the source stamp (no stamp at all) likewise."""
+    import ctypes
+
+    from firmware_bridge.errors import MerbenchError
+    from firmware_bridge.vtime import channel
+
+    lib = ctypes.CDLL(str(shim_path()))
+    channel.check_fresh(lib)                       # this install's: fresh
+    moved = tmp_path / "shim.c"
+    moved.write_bytes(Path(channel.__file__).with_name("shim.c").read_bytes() + b"/* new */\n")
+    with pytest.raises(MerbenchError, match=r"pip install -e \.$") as e:
+        channel.check_fresh(lib, moved)
+    assert "\n" not in str(e.value)
+    (tmp_path / "old.c").write_text("int mc_size(void) { return 0; }\n")
+    subprocess.run(["cc", "-shared", "-fPIC", "-o", str(tmp_path / "old.so"),
+                    str(tmp_path / "old.c")], check=True)
+    with pytest.raises(MerbenchError, match="pip install -e"):
+        channel.check_fresh(ctypes.CDLL(str(tmp_path / "old.so")))
+
+
+UDP_CLIENT = """
+import select, socket, sys, time
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind(("127.0.0.1", int(sys.argv[1])))
+s.setblocking(False)
+for _ in range(2):
+    time.sleep(0.05)
+    got = 0
+    while True:
+        try:
+            s.recv(100)
+            got += 1
+        except BlockingIOError:
+            break
+    print(got, bool(select.select([s], [], [], 0)[0]), flush=True)
+"""
+
+
+def test_a_datagram_beyond_the_count_is_not_readable_yet(tmp_path):
+    """The world of a pipelined run sends a step's MAVLink datagrams while the firmware
+    still runs the interval before: a datagram the bench has not counted yet must be
+    neither read nor seen ready, however early the kernel delivered it."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    b = Bench(tmp_path).start([sys.executable, "-c", UDP_CLIENT, str(port)])
+    # its start-up (clock reads at 5 us) takes a few ms; then it sleeps until about 50 ms
+    b.ls.run_until(40_000_000)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+        for _ in range(2):
+            tx.sendto(b"x", ("127.0.0.1", port))
+    time.sleep(0.05)                               # both in the client's socket by now
+    b.ch.add_datagrams(1)
+    b.ls.run_until(80_000_000)                     # it reads at about 50 ms
+    b.ch.add_datagrams(1)
+    out = b.run(0.2)                               # and at about 100 ms
+    assert out.split() == ["1", "False", "1", "False"], out
 
 
 def test_c_termios_client_sees_wire_time_and_its_sleeps_in_virtual_time(tmp_path, c_client):
