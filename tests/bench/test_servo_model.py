@@ -159,6 +159,10 @@ def test_velocity_based_profile_reaches_goal_at_emanual_time(tmp_path, quiet_xc3
         arrived = run_until(rig, lambda: rig.state().position_trajectory == goal, t0 + 2 * t3)
         assert arrived is not None and arrived - t0 == pytest.approx(t3, abs=2 * DT)
         assert not rig.state().moving_status & MovingStatus.PROFILE_ONGOING
+        # the profile ends at rest: Velocity Trajectory reads 0 at the goal (found by
+        # mutation testing: the reference speed on arrival went unread)
+        rig.step(2)
+        assert rig.state().velocity_trajectory == 0.0
         # the servo itself follows: within 1 degree of the goal soon after, and in position
         rig.step(int(round(0.3 / DT)))
         st = rig.state()

@@ -501,3 +501,47 @@ def test_extended_position_goal_range_is_the_e_manuals():
     assert d.write(116, le(-1_048_575)) == 0 and d.write(116, le(1_048_575)) == 0
     assert d.write(116, le(-1_048_576)) == ErrorCode.DATA_RANGE
     assert d.write(116, le(1_048_576)) == ErrorCode.DATA_RANGE
+
+
+def test_one_write_of_several_goals_sets_each_in_the_command():
+    # Goal PWM(100), Goal Current(102) and Goal Velocity(104) are contiguous: one WRITE
+    # of 8 bytes at 100 sets all three (found by mutation testing: a write of several
+    # goals, each of them new, was never checked). Units: e-manual, 0.113 %, 2.69 mA,
+    # 0.229 rev/min.
+    d = ServoDevice(load_table("XM430-W350-T"), Clock())
+    assert d.write(11, b"\x01") == 0                        # Velocity Control
+    v0 = d.command_version
+    assert d.write(100, le(600, 2) + le(500, 2) + le(100, 4)) == 0
+    assert d.command_version == v0 + 1
+    assert d.command.goal_pwm == pytest.approx(600 * 0.113 / 100)
+    assert d.command.goal_current == pytest.approx(500 * 2.69e-3)
+    assert d.command.goal_velocity == pytest.approx(100 * 0.229 * 2 * math.pi / 60)
+
+
+@pytest.mark.parametrize("name, value, ok", [
+    ("Secondary ID", 255, True),                 # e-manual: its initial value, 255 (off)
+    ("Homing Offset", 1_044_479, True),          # e-manual: its range's ends
+    ("Homing Offset", -1_044_479, True),
+    ("Homing Offset", 1 << 31, False),           # past a 4-byte signed item
+    ("Homing Offset", -(1 << 31) - 1, False),
+    ("Goal Position", 1 << 32, False),
+    ("Return Delay Time", 256, False),           # past a 1-byte item
+    ("Return Delay Time", -1, False),
+])
+def test_a_preset_at_or_past_an_items_byte_range(name, value, ok):
+    # A bus spec's preset is refused with SpecError, never an OverflowError from the
+    # encoder (found by mutation testing: the byte-size bounds went untested)
+    d = ServoDevice(load_table("XL430-W250-T"), Clock())
+    if ok:
+        d.preset(name, value)
+        assert d.table.get(name) == value
+    else:
+        with pytest.raises(SpecError, match=name):
+            d.preset(name, value)
+
+
+def test_a_contact_hub_never_moves_so_clear_succeeds():
+    # e-manual, Clear: Result Fail only while the device moves; the hub has no shaft
+    # (found by mutation testing: only servos were cleared)
+    hub = ContactHubDevice(Clock(), feet=4)
+    assert hub.clear(CLEAR) == 0 and hub.clear_count == 1
