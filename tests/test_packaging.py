@@ -52,3 +52,13 @@ def test_wheel_builds_without_warnings_and_ships_the_data(source_copy, tmp_path)
 @pytest.mark.slow  # builds an editable wheel (about 3 s)
 def test_editable_install_builds_without_warnings(source_copy, tmp_path):
     _build(source_copy, "build_editable", tmp_path / "dist")
+
+
+def test_ci_runs_the_readmes_test_command():
+    # README: ".ci/run runs exactly this test command"
+    readme = (ROOT / "README.md").read_text()
+    command = next(line for line in readme.splitlines()
+                   if line.startswith("python3 -m venv .venv") and "pytest" in line)
+    pytest_part = command[command.index(".venv/bin/python -m pytest"):]
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    assert pytest_part in ci

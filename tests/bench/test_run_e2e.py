@@ -130,10 +130,46 @@ def assert_complete(run_dir: Path) -> dict:
 
 
 @pytest.fixture(scope="module")
-def flat_open(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("flat")
-    return run(tmp, "ap0", terrain="flat", start=FLAT_START, firmware_mode="open",
-               firmware_args="--ap 0 --cycles 4", distance=None, duration=30)
+def flat_walk(tmp_path_factory):
+    """The open-loop walk on flat ground (4 periods at A_p = 0) that the walk, log,
+    duty-factor and MAVLink tests all read, one run for them all: its MAVLink mocap
+    stream (ATT_POS_MOCAP and ODOMETRY) goes to a ground station listening here.
+    Returns (the run, the message types the station heard with their counts, the
+    systems they came from)."""
+    import threading
+
+    from pymavlink import mavutil
+
+    listener = mavutil.mavlink_connection("udpin:127.0.0.1:0", dialect="common")
+    port = listener.port.getsockname()[1]
+    heard: dict[str, int] = {}
+    sources: set[int] = set()
+    done = threading.Event()
+
+    def listen():
+        while not done.is_set():
+            msg = listener.recv_match(blocking=True, timeout=0.2)
+            if msg is not None and msg.get_type() != "BAD_DATA":
+                heard[msg.get_type()] = heard.get(msg.get_type(), 0) + 1
+                sources.add(msg.get_srcSystem())
+
+    thread = threading.Thread(target=listen, daemon=True)
+    thread.start()
+    try:
+        res = run(tmp_path_factory.mktemp("flat"), "ap0", terrain="flat", start=FLAT_START,
+                  firmware_mode="open", firmware_args="--ap 0 --cycles 4", distance=None,
+                  duration=30, mavlink=f"udpout:127.0.0.1:{port}", mavlink_odometry=True)
+        time.sleep(0.3)                                  # the last datagrams in flight
+    finally:
+        done.set()
+        thread.join(5)
+        listener.close()
+    return res, heard, sources
+
+
+@pytest.fixture(scope="module")
+def flat_open(flat_walk):
+    return flat_walk[0]
 
 
 def test_reference_firmware_walks_forward_on_flat(flat_open):
@@ -200,12 +236,13 @@ def test_the_logs_have_their_rates_columns_and_ranges(flat_open):
 def test_duty_factor_is_half_without_and_lower_with_a_vertical_wave(flat_open, tmp_path):
     d0 = flat_open.summary["duty_factor"]
     assert d0 == pytest.approx(0.5, abs=0.05)
+    # two periods suffice: in open loop every period lifts the feet alike
     res = run(tmp_path, "ap20", terrain="flat", start=FLAT_START, firmware_mode="open",
-              firmware_args="--ap pi/9 --cycles 4", distance=None, duration=30)
+              firmware_args="--ap pi/9 --cycles 2", distance=None, duration=30)
     d1 = res.summary["duty_factor"]
     # the vertical wave lifts each foot for part of its stance: well below (0.33 here)
     assert d1 < d0 - 0.1, (d0, d1)
-    assert period_ticks(res.run_dir) == [200] * 4
+    assert period_ticks(res.run_dir) == [200] * 2
 
 
 def test_siso_raises_the_vertical_wave_when_feet_miss_contact_on_rg032(tmp_path):
@@ -300,40 +337,15 @@ def test_interrupting_merbench_stops_the_firmware_and_flags_the_run(tmp_path):
         os.kill(pid, 0)
 
 
-def test_mavlink_user_listener_gets_every_message_while_the_firmware_runs(tmp_path):
+def test_mavlink_user_listener_gets_every_message_while_the_firmware_runs(flat_walk):
     # With --mavlink the bench streams ATT_POS_MOCAP (and, asked, ODOMETRY) to the user's
     # address, and gives the reference firmware its own copy on a port of its own: a
     # ground station listening on the user's port receives every message the bench sent
     # (the run's .tlog holds them), while the firmware's HEARTBEAT and NAMED_VALUE_FLOATs
     # come back into the .tlog, all read with pymavlink.
-    import threading
-
     from pymavlink import mavutil
 
-    listener = mavutil.mavlink_connection("udpin:127.0.0.1:0", dialect="common")
-    port = listener.port.getsockname()[1]
-    heard: dict[str, int] = {}
-    sources: set[int] = set()
-    done = threading.Event()
-
-    def listen():
-        while not done.is_set():
-            msg = listener.recv_match(blocking=True, timeout=0.2)
-            if msg is not None and msg.get_type() != "BAD_DATA":
-                heard[msg.get_type()] = heard.get(msg.get_type(), 0) + 1
-                sources.add(msg.get_srcSystem())
-
-    thread = threading.Thread(target=listen, daemon=True)
-    thread.start()
-    try:
-        res = run(tmp_path, "mav", terrain="flat", start=FLAT_START, firmware_mode="open",
-                  firmware_args="--cycles 2", distance=None, duration=30,
-                  mavlink=f"udpout:127.0.0.1:{port}", mavlink_odometry=True)
-        time.sleep(0.3)                                  # the last datagrams in flight
-    finally:
-        done.set()
-        thread.join(5)
-        listener.close()
+    res, heard, sources = flat_walk
     assert res.summary["firmware_exit_code"] == 0
     log = mavutil.mavlink_connection(str(res.run_dir / "mavlink.tlog"))
     seen: dict[tuple[str, int], int] = {}
@@ -397,8 +409,13 @@ def test_a_kill_9_of_merbench_takes_the_bus_process_with_it(tmp_path):
         except ProcessLookupError:
             pass
     if shm_before or os.path.isdir("/dev/shm"):
-        left = {f for f in set(os.listdir("/dev/shm")) - shm_before if f.startswith("merbench-seam")}
-        assert not left
+        # a seam of another run going at the same time (tests in parallel) lives only
+        # until its bus process maps it: wait a while for those; a leaked one stays
+        deadline = time.monotonic() + 10
+        while left := {f for f in set(os.listdir("/dev/shm")) - shm_before
+                       if f.startswith("merbench-seam")}:
+            assert time.monotonic() < deadline, left
+            time.sleep(0.2)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "running"          # what a kill -9 leaves: the last flush
     assert len((out / "truth.csv").read_text().splitlines()) > 10

@@ -87,8 +87,10 @@ def test_stance_is_the_interval_of_width_2_pi_d_centred_on_retraction(duty):
 @settings(max_examples=40, deadline=None)
 def test_commanded_stance_fraction_over_a_period_equals_duty(duty, phase_lb):
     p = GaitParams(n_pairs=6, duty=duty, phase_lb=phase_lb)
-    m = 4000
-    t = (np.arange(m) + 0.5) * 2 * np.pi / m  # midpoint rule on one period
+    # midpoint rule on one period: each of a leg's two stance boundaries costs at most
+    # one sample, hence 2/m (m = 1000 samples x 40 examples is 40 000 postures)
+    m = 1000
+    t = (np.arange(m) + 0.5) * 2 * np.pi / m
     stance = np.array([posture(x, p).stance for x in t])
     assert stance.mean(axis=0) == pytest.approx(np.full((6, 2), duty), abs=2.0 / m)
 
