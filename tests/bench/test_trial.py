@@ -102,8 +102,9 @@ def test_the_random_start_is_the_runs():
 
     robot, field = load_robot("mer_n6_point"), load_terrain("rg017")
     want = random_start(robot, field, np.random.default_rng(7), ahead=0.6)
-    r = run_trial(TrialSpec(terrain="rg017", seed=7, cycles=1, distance=0.6))
-    assert r.start == (want.x, want.y, want.yaw)
+    # the start is drawn before the trial runs: a tenth of a second of gait tells it
+    r = run_trial(TrialSpec(terrain="rg017", seed=7, cycles=1, distance=0.6, duration=0.1))
+    assert r.start == (want.x, want.y, want.yaw) and r.stop_reason == "duration"
 
 
 def test_aggregate_mean_sd_cv():
