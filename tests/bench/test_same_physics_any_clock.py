@@ -16,7 +16,10 @@ import sys
 
 import pytest
 
-pytestmark = pytest.mark.slow  # 3 + 6 + 1.5 s of paced runs, plus start-up: about 20 s
+# 3 + 6 + 1.5 s of paced runs, plus start-up: about 20 s; a paced run that shares the
+# CPUs with another test falls behind real time and walks another walk
+pytestmark = [pytest.mark.slow,
+              pytest.mark.alone(reason="wall-clock runs compared with a lockstep run")]
 
 
 def _run(out, clock):
