@@ -36,6 +36,7 @@ def script(tmp_path, name, body):
     return f"{sys.executable} {p} {{port}}"
 
 
+@pytest.mark.slow  # a run, and its watchdog's 1 s of wall time
 def test_a_firmware_spinning_without_blocking_is_stopped_by_the_watchdog(tmp_path):
     fw = script(tmp_path, "spin.py", f"""
         import sys, time, serial

@@ -263,6 +263,7 @@ def test_bad_addresses_and_a_busy_port_are_one_line_errors():
     NatNetServer(nn.ModelDefinitions({}), NatNetConfig(f"127.0.0.1:{port}")).close()
 
 
+@pytest.mark.slow  # a real-time run of the reference firmware
 def test_merbench_run_natnet_serves_a_pypi_client_at_the_rig_rate(tmp_path):
     # The whole path: `merbench run --natnet` with the reference firmware on flat ground;
     # the PyPI client connects while it runs (retrying until the server is up) and

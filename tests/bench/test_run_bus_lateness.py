@@ -12,7 +12,7 @@ import pytest
 from bench.cli import main
 from bench.run import CLOCKS, Run, RunConfig, WallClock
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.slow  # runs of the bus process and the world, each with its start-up
 
 SDK_FIRMWARE = """
 import sys

@@ -26,7 +26,7 @@ import pytest
 
 from bench.run import Run, RunConfig
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.slow  # real runs of the reference firmware: see the docstring
 
 SERVO_IDS = [*range(1, 6), *range(21, 26), *range(41, 53), *range(61, 73)]   # mer_n6_point
 HUB, TORQUE_ENABLE = 200, 64

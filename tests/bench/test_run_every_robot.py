@@ -14,7 +14,7 @@ import pytest
 from bench.robot import canonical_names, load_robot
 from bench.run import Run, RunConfig
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.slow  # a lockstep run of a gait cycle for each robot (9 of them)
 
 FLAT_START = (1.0, 0.0, 0.0)
 

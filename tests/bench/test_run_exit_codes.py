@@ -13,7 +13,7 @@ import pytest
 
 from bench.cli import main
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.slow  # each exit code is a real `merbench run` in a child
 
 PY = shlex.quote(sys.executable)
 QUICK = ["--terrain", "flat", "--start", "1.0,0,0", "--no-mocap", "--rt-priority", "0",

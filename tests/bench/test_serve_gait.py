@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.slow  # a real-time serve with a firmware: about 10 s
 
 
 def test_serve_measures_the_gait_of_a_firmware_started_by_hand(tmp_path):

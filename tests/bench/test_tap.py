@@ -34,7 +34,7 @@ from bench.robot import load_robot
 from bench.run.recorders.contacts import read_contacts
 from bench.run.recorders.servos import read_servos
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.slow  # real-time tap runs against a far bus on a pty
 
 REPO = Path(__file__).resolve().parents[2]
 ROBOT = "mer_n6_point"

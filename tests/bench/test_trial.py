@@ -82,6 +82,7 @@ def test_trial_from_its_parts_takes_gait_params():
     assert r.stop_reason == "distance"
 
 
+@pytest.mark.slow  # an in-process trial of up to 2 s of gait
 def test_distance_stops_a_trial():
     spec = TrialSpec(terrain="flat", seed=0, cycles=3, distance=0.05, stop_at_edge=False)
     r = run_trial(spec)
@@ -89,6 +90,7 @@ def test_distance_stops_a_trial():
     assert 0.05 <= r.distance < 0.08 and r.gait_time < 2.0
 
 
+@pytest.mark.slow  # an in-process trial on rg017 until its edge
 def test_the_edge_stops_a_trial():
     # head 2 cm inside the far edge of rg017 (160 cm long), facing it
     spec = TrialSpec(terrain="rg017", cycles=3, distance=None, start=StartPose(1.58, 0.0, 0.0))

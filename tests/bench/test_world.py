@@ -49,6 +49,7 @@ def hold_all(world, command=HOLD):
         world.set_command(j, command)
 
 
+@pytest.mark.slow  # 10 s of sim time: the standing bound is over 10 s
 def test_the_12_legged_robot_stands_still_on_rg032_for_10_s(robot):
     with World(robot, load_terrain("rg032")) as w:
         for j in w.joint_names:   # the servos' factory gains, the stiffest D term included
@@ -68,6 +69,7 @@ def test_the_12_legged_robot_stands_still_on_rg032_for_10_s(robot):
         assert w.time == pytest.approx(10.0)
 
 
+@pytest.mark.slow  # two Worlds on rg017: determinism needs two
 def test_same_specs_seed_and_commands_give_the_same_trajectory(robot):
     field = load_terrain("rg017")
 
@@ -273,6 +275,7 @@ def trace_digest():
 """
 
 
+@pytest.mark.slow  # a second interpreter loads pybullet and the robot anew
 def test_the_same_run_in_another_process_gives_the_same_bits():
     # Determinism across processes (a fresh interpreter, another hash seed, pybullet
     # loaded anew), not only twice within one: what a rerun of a recorded run relies on.

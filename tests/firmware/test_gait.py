@@ -83,6 +83,7 @@ def test_stance_is_the_interval_of_width_2_pi_d_centred_on_retraction(duty):
         assert not posture(np.pi / 2 + half, p).stance[0, LEFT]
 
 
+@pytest.mark.slow  # 40 drawn gaits x 1000 postures each
 @given(duty=st.floats(0.05, 0.95), phase_lb=st.floats(-np.pi, np.pi))
 @settings(max_examples=40, deadline=None)
 def test_commanded_stance_fraction_over_a_period_equals_duty(duty, phase_lb):

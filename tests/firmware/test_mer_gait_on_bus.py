@@ -27,7 +27,7 @@ from firmware_bridge.engine import BusEngine
 from firmware_bridge.servo_io import ContactState
 from firmware_bridge.transports.pty import PtyTransport
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.slow  # the firmware in real time against a pty bus
 
 REPO = Path(__file__).resolve().parents[2]
 BODY = [*range(1, 6), *range(21, 26)]

@@ -22,7 +22,7 @@ from bench.study.trial import default_clock
 from bench.terrain import load_terrain
 from bench.world import random_start
 
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.slow  # real-time trials, a Ray start: see the docstring
 
 SPEC = """
 [study]
