@@ -280,6 +280,7 @@ def test_siso_raises_the_vertical_wave_when_feet_miss_contact_on_rg032(tmp_path)
     assert d_printed.min() < 0.45 and max(a for _, a in p) > 0.1
 
 
+@pytest.mark.alone(reason="wall clock: its start-up waits are real time")
 def test_a_killed_firmware_leaves_a_complete_run(tmp_path):
     # The firmware dies mid-gait (SIGKILL): the run logs the crash and ends cleanly;
     # the servos hold their last goals (no watchdog was set), as real ones would. On the
@@ -308,6 +309,7 @@ def test_a_killed_firmware_leaves_a_complete_run(tmp_path):
     assert crash and crash[0]["how"] == "killed by SIGKILL"
 
 
+@pytest.mark.alone(reason="wall clock: its start-up waits are real time")
 def test_interrupting_merbench_stops_the_firmware_and_flags_the_run(tmp_path):
     out = tmp_path / "int"
     p = subprocess.Popen([sys.executable, "-m", "bench.cli", "run", "--terrain", "flat",
@@ -371,6 +373,7 @@ def test_mavlink_odometry_needs_mavlink(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.alone(reason="wall clock: its start-up waits are real time")
 def test_a_kill_9_of_merbench_takes_the_bus_process_with_it(tmp_path):
     # SIGKILL gives merbench no chance to clean up: the bus process must still go (its
     # stdin closes), the shared-memory seam must not be left in /dev/shm (it is unlinked
@@ -421,6 +424,7 @@ def test_a_kill_9_of_merbench_takes_the_bus_process_with_it(tmp_path):
     assert len((out / "truth.csv").read_text().splitlines()) > 10
 
 
+@pytest.mark.alone(reason="wall clock: its start-up waits are real time")
 def test_serve_answers_an_external_firmware_until_ctrl_c(tmp_path):
     # `merbench serve`: world and bus up, no child firmware; an SDK client started by
     # hand finds every servo and the hub (feet at rest on flat ground all in contact).
