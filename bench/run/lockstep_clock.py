@@ -31,7 +31,7 @@ from firmware_bridge.shared_io import SharedSeam
 from firmware_bridge.vtime import pipeline
 from firmware_bridge.vtime.attach import (ATTACH_NAME, default_attach_file, remove_attach_file,
                                           write_attach_file)
-from firmware_bridge.vtime.channel import DEFAULT_POLL_COST_NS, LOCKSTEP, Channel
+from firmware_bridge.vtime.channel import DEFAULT_POLL_COST_NS, LOCKSTEP, Channel, check_shim
 from firmware_bridge.vtime.lockstep import (DEFAULT_STARTUP_S, DEFAULT_WATCHDOG_S, FirmwareHung,
                                             await_exit)
 
@@ -65,6 +65,7 @@ class LockstepClock(Clock):
                  startup_s: float = DEFAULT_STARTUP_S, serve: bool = False):
         if not cpu_scale >= 0:
             raise MerbenchError(f"--cpu-scale {cpu_scale:g}: must be 0 or more")
+        check_shim()                # a missing or stale build: one line, nothing written
         self.poll_cost_ns, self.cpu_scale = int(poll_cost_ns), float(cpu_scale)
         self.watchdog_s, self.startup_s, self.serve = watchdog_s, startup_s, serve
         self._pids: list[int] = []

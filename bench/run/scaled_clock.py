@@ -28,7 +28,7 @@ from typing import Any, Callable
 from firmware_bridge.errors import MerbenchError
 from firmware_bridge.vtime.attach import (ATTACH_NAME, default_attach_file, remove_attach_file,
                                           write_attach_file)
-from firmware_bridge.vtime.channel import SCALED, Channel
+from firmware_bridge.vtime.channel import SCALED, Channel, check_shim
 
 from ..pacer import Pacer
 from .clock import MAX_LAG_S, OVERRUN_S, POLL_S, Clock, Tick, paced_summary
@@ -52,6 +52,7 @@ class ScaledClock(Clock):
 
     def __init__(self, k: float, overrun_s: float = OVERRUN_S, max_lag_s: float = MAX_LAG_S):
         self.k = check_scale(float(k))
+        check_shim()                # a missing or stale build: one line, nothing written
         self.overrun_s, self.max_lag_s = overrun_s, max_lag_s
         self.channel: Channel | None = None
         self.pacer: Pacer | None = None

@@ -81,6 +81,12 @@ def check_fresh(lib: ctypes.CDLL, source: Path | None = None) -> None:
         raise MerbenchError(STALE)
 
 
+def check_shim() -> None:
+    """Before a run writes anything: raise ``MerbenchError`` in one line unless the shim
+    is built and fresh (``shim_path``, ``check_fresh``)."""
+    _lib()
+
+
 def _lib() -> ctypes.CDLL:
     lib = ctypes.CDLL(str(shim_path()))
     check_fresh(lib)
