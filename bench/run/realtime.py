@@ -2,7 +2,9 @@
 
 The world loop runs at SCHED_FIFO ``priority`` and the bus process one above it (its
 deadlines are the shorter); with two or more CPUs the world is pinned to the last CPU
-and the bus to the others. The firmware keeps normal scheduling (docs/realtime.md).
+and the bus to the others. The firmware keeps normal scheduling (docs/realtime.md),
+except under lockstep, whose clock puts it just below the world, on the bus's CPUs
+(``bench.run.lockstep_clock``).
 """
 
 from __future__ import annotations

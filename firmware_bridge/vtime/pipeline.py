@@ -120,7 +120,7 @@ def receive(sock: socket.socket) -> bytes | None:
     return data or None
 
 
-def _gone_group(pid: int) -> Callable[[], None]:
+def _sigterm_group(pid: int) -> Callable[[], None]:
     def send() -> None:
         try:
             os.killpg(pid, signal.SIGTERM)      # as FirmwareProcess.terminate
@@ -176,9 +176,9 @@ class LockstepHost:
         elif "terminate" in c:
             # at this instant, every thread blocked (Lockstep.signal)
             if self.released or self.ls.exited:
-                _gone_group(c["terminate"])()
+                _sigterm_group(c["terminate"])()
             else:
-                self.ls.signal(c["terminate"], _gone_group(c["terminate"]))
+                self.ls.signal(c["terminate"], _sigterm_group(c["terminate"]))
         elif c.get("release"):
             self.released = True
 
