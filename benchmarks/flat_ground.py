@@ -9,15 +9,18 @@ trial it records, besides the trial's own figures:
   the periods after the first (the steady stride): ``fwd`` along the start heading (the
   trial's), ``chord`` the length of each period's displacement (the direction of
   travel, whatever it is), ``heading`` along the modules' mean heading of that period;
-- the largest displacement of any module's centre over any half period, against the
-  non-slip bound 2 l_eff (a module always has a foot planted and its centre stays
-  within l_eff of it, so it moves at most 2 l_eff a half period without slip);
+- the largest displacement of any module's centre over a half period counted from the
+  first gait tick (these half periods are not any foot's stance, so this is no test of
+  the non-slip bound; ``stance`` is: it splits each module's travel into the motion
+  relative to a touching foot, that foot's slip, and the travel with no foot down);
 - the slip of each foot per period (the paper's d1 forward, d2 backward, along the start
   heading) from ``bench.diagnostics``;
 - contacts between the robot's own links: steps with any, deepest penetration (m),
   largest normal force (N) and the link pairs that touched.
 
     .venv/bin/python benchmarks/flat_ground.py sweep --out runs/flat   # appends, resumes
+    .venv/bin/python benchmarks/flat_ground.py sweep --n 6 --a-b 1.35 --seeds 10
+    .venv/bin/python benchmarks/flat_ground.py stance --n 6 --a-b 1.0472 1.35
     .venv/bin/python benchmarks/flat_ground.py plot runs/flat/flat_ground.csv docs/flat_ground.png
 
 Rows go to ``OUT/flat_ground.csv`` as each trial ends (nothing is lost on a crash, a
@@ -52,7 +55,7 @@ def l_eff(n: int) -> float:
 def default_conditions() -> list[tuple[int, float, int]]:
     """(N, A_b, seeds) of the sweep: for N = 6 every pi/24 from 0 to pi/2 and a fine
     grid over 1.0-1.35 rad (around A_SC); for the other N every pi/24 from pi/6 to pi/2
-    (the peak lies above pi/3 for every N)."""
+    (every N's peak lies inside it)."""
     out = []
     n6 = sorted({round(k * PI / 24, 4) for k in range(13)} | {1.0, 1.096, 1.13, 1.25, 1.35})
     out += [(6, a, 1) for a in n6]
