@@ -13,7 +13,8 @@ Layout (``runs/<UTC stamp>-<label>/``)::
 Crash safety: events are flushed as they are written; CSV logs are flushed by
 ``RunDirectory.flush_if_due()`` (the run loop calls it each step) and on close; JSON
 files are replaced atomically (temp file, fsync, rename; the live summary of each flush
-in a thread of its own, without the fsync), so a reader never sees half of one. A new directory appears whole (made under a temporary name, then renamed).
+in a thread of its own, without the fsync), so a reader never sees half of one. A new
+directory appears whole (made under a temporary name, then renamed).
 A full disk: the directory holds ``RESERVE_BYTES`` in ``.reserve`` from its start and
 gives them back when a write fails (``release_reserve``), so the run's last event and
 its final summary still fit; closing a log on a full disk loses only what did not fit.

@@ -123,11 +123,12 @@ class MocapRecorder:
                         MarkerSet.from_spec(robot_spec.markers, list(world.link_names)))
         self.fast = FastPath(self.rig, self.markers, world.client,
                              np.random.default_rng(seed), dropout=dropout)
-        # only the links that carry markers are asked for (a third of them): the same
+        # only the links that carry markers are asked for (18 of 47 for N = 6): the same
         # poses, re-indexed
         rows = np.unique(self.markers.link_rows)
         self._rows = rows.tolist()
-        self._local = replace(self.markers, link_rows=np.searchsorted(rows, self.markers.link_rows))
+        self._local = replace(self.markers,
+                              link_rows=np.searchsorted(rows, self.markers.link_rows))
         if isinstance(natnet, str):
             natnet = NatNetConfig(natnet)
         # first: a busy port fails before any file is opened
