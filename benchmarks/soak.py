@@ -24,7 +24,8 @@ time reached, with the RSS trend extrapolated linearly to the full length.
     nice -n 10 python benchmarks/soak.py [--lockstep 3600] [--wall 600] [--budget 5400]
         [--every 10] [--out DIR]
 
-Writes ``soak.csv`` (one row a sample) and ``soak.png`` into ``--out``.
+Writes ``soak.csv`` (one row a sample) and ``soak.png`` into ``--out``. What grew and
+the figures: docs/soak.md.
 """
 
 from __future__ import annotations
