@@ -11,21 +11,21 @@ Typical use by the run loop::
 
 from __future__ import annotations
 
-from array import array
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from firmware_bridge.errors import MerbenchError
+from firmware_bridge.quantiles import Quantiles
 
 from .fast_path import FastPath, MocapFrame
 from .markers import MarkerSet
 from .mavlink_stream import DEFAULT_ADDRESS, MavlinkMocapStream
 from .motive_csv import MotiveCsvWriter
 from .natnet_stream import NatNetConfig, NatNetMocapStream
-from .rig import Rig, rig_to_toml, views_count
+from .rig import Rig, rig_to_toml
 from .tlog import TlogWriter
 
 CSV_NAME = "mocap.csv"
@@ -43,42 +43,45 @@ class MavlinkConfig:
     also_to: tuple[str, ...] = ()      # more receivers, e.g. the firmware's own port
 
 
+ERROR_RESOLUTION_M = 1e-6      # the p95's resolution (the RMS is exact)
+ERROR_LIMIT_M = 0.1            # errors beyond this (a swapped marker) are kept exactly
+
+
 class ErrorStats:
-    """Accumulates per-marker visibility and errors against truth."""
+    """Accumulates per-marker visibility and errors against truth, in bounded memory."""
 
     def __init__(self, names: tuple[str, ...]):
         self.names = names
         self.frames = 0
         self.seen = np.zeros(len(names), dtype=int)
-        # every error, for the RMS and p95: flat doubles (a small array a frame cost
-        # ~110 bytes of overhead each, and grew an hour's run by tens of MiB)
-        self._errors = array("d")
-        self._body_errors = array("d")
+        # the errors' distribution at 1 um, for the RMS and p95 (every error kept grew an
+        # hour's run by about 45 MiB)
+        self._errors = Quantiles(ERROR_RESOLUTION_M, ERROR_LIMIT_M)
+        self._body_errors = Quantiles(ERROR_RESOLUTION_M, ERROR_LIMIT_M)
 
     def add(self, measured: np.ndarray, truth: np.ndarray, body=None, body_truth=None):
         self.frames += 1
         ok = ~np.isnan(measured).any(axis=1)
         self.seen += ok
-        self._errors.frombytes(np.linalg.norm(measured[ok] - truth[ok], axis=1)
-                               .astype(float).tobytes())
+        self._errors.add(np.linalg.norm(measured[ok] - truth[ok], axis=1))
         if body is not None and body_truth is not None:
-            self._body_errors.append(float(np.linalg.norm(body[0] - body_truth)))
+            self._body_errors.add(float(np.linalg.norm(body[0] - body_truth)))
 
     def summary(self) -> dict[str, Any]:
         """Visibility fraction per marker; error RMS and 95th percentile in m."""
-        err = np.array(self._errors, float)
+        err = self._errors
         frac = self.seen / self.frames if self.frames else np.zeros(len(self.names))
         out: dict[str, Any] = {
             "frames": self.frames,
             "visibility": {n: round(float(f), 4) for n, f in zip(self.names, frac)},
             "visibility_mean": float(frac.mean()) if len(frac) else 0.0,
-            "error_rms_m": float(np.sqrt(np.mean(err ** 2))) if len(err) else None,
-            "error_p95_m": float(np.percentile(err, 95)) if len(err) else None,
+            "error_rms_m": err.rms(),
+            "error_p95_m": err.percentile(95),
         }
-        if self._body_errors:
-            b = np.array(self._body_errors)
-            out["rigid_body_tracked"] = len(b) / self.frames
-            out["rigid_body_error_rms_m"] = float(np.sqrt(np.mean(b ** 2)))
+        if self._body_errors.count:
+            b = self._body_errors
+            out["rigid_body_tracked"] = b.count / self.frames
+            out["rigid_body_error_rms_m"] = b.rms()
         return out
 
 
@@ -120,6 +123,12 @@ class MocapRecorder:
                         MarkerSet.from_spec(robot_spec.markers, list(world.link_names)))
         self.fast = FastPath(self.rig, self.markers, world.client,
                              np.random.default_rng(seed), dropout=dropout)
+        # only the links that carry markers are asked for (18 of 47 for N = 6): the same
+        # poses, re-indexed
+        rows = np.unique(self.markers.link_rows)
+        self._rows = rows.tolist()
+        self._local = replace(self.markers,
+                              link_rows=np.searchsorted(rows, self.markers.link_rows))
         if isinstance(natnet, str):
             natnet = NatNetConfig(natnet)
         # first: a busy port fails before any file is opened
@@ -132,7 +141,8 @@ class MocapRecorder:
                                    self.rig.rate_hz, take_name=self.out_dir.name,
                                    rigid_body=(self.markers.rigid_body_name
                                                if len(self.markers.rigid_body) else None),
-                                   up=up)
+                                   # half a second of frames a write, as the run's logs
+                                   up=up, flush_every=max(1, round(self.rig.rate_hz / 2)))
         self.stats = ErrorStats(self.markers.names)
         self.period = 1.0 / self.rig.rate_hz
         self.next_time: float | None = None
@@ -160,8 +170,8 @@ class MocapRecorder:
 
     def capture(self, sim_time: float) -> MocapFrame:
         """Capture a frame now, whatever the schedule."""
-        pos, quat = self.world.link_poses()
-        truth = self.markers.world_positions(pos, quat)
+        pos, quat = self.world.link_poses(self._rows)
+        truth = self._local.world_positions(pos, quat)
         frame = self.fast.capture(truth, sim_time)
         if self.faults is not None:             # scripted faults (bench.faults)
             frame = self.faults.frame(frame, self.markers)
@@ -171,7 +181,7 @@ class MocapRecorder:
             self.natnet.update(number, sim_time, frame, self.fast.residuals(frame))
         body_truth = None
         if len(self.markers.rigid_body):
-            body_truth = np.asarray(pos)[self.markers.link_rows[self.markers.rigid_body[0]]]
+            body_truth = np.asarray(pos)[self._local.link_rows[self.markers.rigid_body[0]]]
         self.stats.add(frame.positions, truth, frame.rigid_body, body_truth)
         self._watch_view(sim_time, body_truth if body_truth is not None
                          else np.nanmean(truth, axis=0))
@@ -182,8 +192,18 @@ class MocapRecorder:
         self.last = frame
         return frame
 
+    def _views(self, point: np.ndarray) -> int:
+        """How many cameras image ``point`` (3,) m, occlusion aside: ``views_count`` for
+        one point, all cameras in one product."""
+        f = self.fast
+        pc = f._rot @ point + f._t
+        depth = pc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = f._f * pc[:, :2] / depth[:, None] + f._cxy
+        return int(((depth > 0) & (uv >= 0).all(axis=1) & (uv < f._size).all(axis=1)).sum())
+
     def _watch_view(self, t: float, head: np.ndarray) -> None:
-        inside = bool(views_count(self.rig, np.asarray(head, float).reshape(1, 3))[0] >= 2)
+        inside = self._views(np.asarray(head, float).reshape(3)) >= 2
         if not inside:
             self.out_of_view_frames += 1
         if inside == self.in_view:

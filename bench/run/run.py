@@ -313,7 +313,7 @@ class Run:
         stop = self.rules.check(
             rig.world.time, rig.bus_alive(), rig.bus_exit_code(),
             self.firmware.poll() if self.firmware is not None else None,
-            truth.xy[-1] if truth.xy else None, self._distance)
+            truth.last_xy, self._distance)
         if stop is None:
             return False
         self.stop = stop
@@ -341,10 +341,10 @@ class Run:
 
     # -- live figures -------------------------------------------------------------------
     def _distance(self) -> float:
-        xy = self.truth.xy
-        if not xy:
+        t = self.truth
+        if t.last_xy is None:
             return 0.0
-        return float(analysis.forward_displacement(np.asarray([xy[0], xy[-1]]),
+        return float(analysis.forward_displacement(np.asarray([t.first_xy, t.last_xy]),
                                                    self.rig.start[2])[-1])
 
     def _live(self) -> dict[str, Any]:
@@ -376,7 +376,10 @@ class Run:
         if fw is None:
             return None
         if fw.poll() is not None:
-            return fw.stop()
+            code = fw.stop()
+            if code != 0 and self.cfg.aftermath_s > 0:
+                self._aftermath()
+            return code
         if self.stop is not None and self.stop.reason is StopReason.DISK_FULL:
             # no more steps (their logs have nowhere to go): stop it off the clock
             self.rd.events.emit("firmware_stop", reason=self.stop.reason.value)
@@ -397,6 +400,16 @@ class Run:
         self.rd.events.emit("firmware_exit" if code == 0 else "firmware_crash", code=code,
                             how=describe_exit(code), during="shutdown")
         return code
+
+    def _aftermath(self) -> None:
+        """The firmware crashed: the world and the bus run on ``aftermath_s`` of sim time,
+        so the summary says what its servos do with no control loop."""
+        until = self.rig.world.time + self.cfg.aftermath_s
+        self.rd.events.emit("aftermath", until_s=round(until, 4))
+        try:
+            self.loop.run(lambda: self.rig.world.time >= until - 1e-9)
+        except Exception as e:  # keep going: the run must still end
+            self.rd.events.emit("error", where="aftermath", message=str(e))
 
     def _finish(self) -> dict[str, Any]:
         rig = self.rig
@@ -445,6 +458,10 @@ class Run:
         # left powered with no control loop? (the firmware has stopped by now)
         parts["torque_on_at_end"] = [sid for sid, j in zip(w.servo_ids, w.joint_names)
                                      if w.servo_state(j).torque_enabled]
+        # ... of those, the ones their Bus Watchdog stopped (holding still, goals refused)
+        parts["watchdog_stopped_at_end"] = [
+            sid for k, sid in enumerate(w.servo_ids)
+            if sid in parts["torque_on_at_end"] and rig.watchdog_expired(k)]
         totals = {k: bus_final[k] for k in ("requests", "replies", "errors") if k in bus_final} \
             or counts
         s = RunSummary(
