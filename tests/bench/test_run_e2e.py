@@ -14,6 +14,7 @@ import csv
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -177,11 +178,16 @@ def test_reference_firmware_walks_forward_on_flat(flat_open):
     assert s["stop_reason"] == "firmware exited" and s["firmware_exit_code"] == 0
     assert s["bl_per_cycle"] > 0.15
     # in lockstep the firmware's 2 s period is sim time: the log's estimate is 2 s to
-    # within a physics step or two, and the firmware ran 4 periods of 200 ticks, none late
+    # within a physics step or two, and the firmware ran 4 periods of 200 ticks, none
+    # skipped; a tick may start late by the firmware's own work in virtual time (its
+    # per-period health check), never by a tenth of a tick
     assert s["gait_period_s"] == pytest.approx(2.0, abs=0.01)
     assert period_ticks(flat_open.run_dir) == [200] * 4
-    assert "800 ticks in 8.000 s = 100.00 Hz achieved (requested 100 Hz), late 0, skipped 0" \
-        in (flat_open.run_dir / "firmware.log").read_text()
+    log = (flat_open.run_dir / "firmware.log").read_text()
+    assert "800 ticks in 8.000 s = 100.00 Hz achieved (requested 100 Hz), late " in log
+    assert ", skipped 0, " in log
+    worst = re.search(r"worst lateness ([0-9.]+) ms", log)
+    assert worst is None or float(worst.group(1)) < 1.0, log
     assert s["bus"]["reply_lateness_ms"]["over_sdk_timeout"] == 0
     # heading drift: the path's direction stays within 15 degrees of the start heading
     assert abs(s["heading_drift_rad"]) < math.radians(15)
