@@ -15,6 +15,8 @@ import numpy as np
 
 from firmware_bridge.errors import MerbenchError
 
+from ...run_dir import disk_full
+
 
 class Schedule:
     """Samples due every ``1 / rate_hz`` s of sim time from 0; one sample per call at
@@ -53,11 +55,19 @@ def read_back(log, columns: Sequence[str]) -> np.ndarray:
     would otherwise grow by tens of MiB."""
     import pandas as pd
 
-    log.flush()
+    try:
+        log.flush()
+    except OSError as e:        # a full disk: the figures use what reached it
+        if not disk_full(e):
+            raise
     if log.rows == 0:
         return np.zeros((0, len(columns)))
-    df = pd.read_csv(log.path, usecols=list(columns), dtype=float, on_bad_lines="skip",
-                     engine="c")
+    try:
+        df = pd.read_csv(log.path, usecols=list(columns), dtype=float, on_bad_lines="skip",
+                         engine="c")
+    except ValueError:          # a row cut short where the disk filled
+        header, data = read_table(log.path, columns)
+        return data[:, [header.index(c) for c in columns]][:log.rows]
     return df[list(columns)].to_numpy(float)[:log.rows]
 
 
