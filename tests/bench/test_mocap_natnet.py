@@ -355,10 +355,11 @@ def test_the_recorder_writes_the_bench_stream_back_as_the_same_motive_csv(world,
             mocap.natnet.server.poll()
             time.sleep(0.005)
         frames = 60
-        for k in range(frames):
+        t0 = time.monotonic()
+        for k in range(frames):          # streamed at the rate its timestamps say, as Motive does
+            time.sleep(max(0.0, t0 + k / RATE - time.monotonic()))
             world.set_pose(*pose_at(k / RATE))
             mocap.maybe_capture(k / RATE)
-            time.sleep(0.004)
         while recorder.frames < frames and time.monotonic() < deadline:
             time.sleep(0.01)
     finally:
@@ -376,10 +377,13 @@ def test_the_recorder_writes_the_bench_stream_back_as_the_same_motive_csv(world,
     np.testing.assert_allclose(got.markers, orig.markers[:, cols], atol=2e-6)
     for a, b in zip(got.rigid_bodies["head"], orig.rigid_bodies["head"]):
         np.testing.assert_allclose(a, b, atol=2e-6)
-    # on the recorder's clock: Motive's timestamp plus one offset (no arrival jitter)
+    # on the recorder's clock: Motive's timestamp plus the smallest arrival delay seen so
+    # far, so the offset only ever falls, by no more than the arrival jitter of a loopback
+    # datagram (a frame is never sent before its time), and ends at the summary's
     shift = got.times - orig.times
-    assert np.ptp(shift) < 2e-6 and shift[0] == pytest.approx(summary["clock_offset_s"],
-                                                                abs=2e-6)
+    assert np.all(np.diff(shift) <= 2e-6)
+    assert np.ptp(shift) < 0.02                                   # s
+    assert shift[-1] == pytest.approx(summary["clock_offset_s"], abs=2e-6)
 
 
 def test_recording_with_nobody_streaming_is_a_one_line_error(tmp_path):

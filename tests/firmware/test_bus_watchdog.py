@@ -26,12 +26,18 @@ pytestmark = pytest.mark.slow      # one lockstep run of about 3.5 s of sim time
 
 WATCHDOG_S = load_config().bus_watchdog_s     # the firmware's default (0.5 s)
 POLL_S = 0.05                      # the run's device events come at its polls
+TICK_S = 0.005                     # the bus checks idle servos' watchdogs this often
 BROADCAST = 0xFE
 
 
 def _events(rd, kind):
     return [e for e in map(json.loads, (rd / "events.jsonl").read_text().splitlines())
             if e["kind"] == kind]
+
+
+def r_dt(rd) -> float:
+    """The run's physics step, s."""
+    return 1 / json.loads((rd / "meta.json").read_text())["physics"]["rate"]
 
 
 def _last_broadcast(rd) -> float:
@@ -79,9 +85,12 @@ def test_a_killed_firmwares_servos_stop_within_the_watchdog_time(killed):
     t_last = _last_broadcast(rd)
     expired = {e["id"]: e["t_sim"] for e in _events(rd, "watchdog_expired")}
     assert sorted(expired) == sorted(ids)
+    # expired once the watchdog time had passed with no packet (at the bus's next idle
+    # tick), heard by the world one physics step later (the pipelined lockstep), logged at
+    # its next poll
+    dt = r_dt(rd)
     for i, t in expired.items():
-        # expired once the watchdog time had passed with no packet, seen at the first poll
-        assert t_last + WATCHDOG_S < t <= t_last + WATCHDOG_S + POLL_S + 1e-6, i
+        assert t_last + WATCHDOG_S < t <= t_last + WATCHDOG_S + TICK_S + dt + POLL_S + 1e-6, i
     # ... and then each holds still: the goal is where the shaft was (the e-manual's
     # stop), and the shaft stays there with velocity ~0 to the end of the aftermath
     servos = pd.read_csv(rd / "servos.csv")
