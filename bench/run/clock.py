@@ -140,6 +140,19 @@ class Clock(ABC):
         clock sends it at one virtual instant."""
         firmware.terminate()
 
+    def firmware_code(self, firmware: Any) -> int | None:
+        """The firmware's (a ``FirmwareProcess``) exit code once this clock has seen it
+        exit, else None. A virtual-time clock sees it at the instant it happened in
+        virtual time, the same in every run, not whenever the kernel reaped it."""
+        return firmware.poll()
+
+    def shutdown_over(self, since_wall: float, since_sim: float, now_sim: float,
+                      grace_s: float) -> bool:
+        """Whether a firmware told to stop at ``since_wall`` (monotonic s) and sim time
+        ``since_sim`` has had its ``grace_s``: of wall time here, of virtual time under a
+        clock whose runs must be identical."""
+        return time.monotonic() - since_wall > grace_s
+
     def count_datagrams(self, sent: Callable[[], int]) -> None:
         """``sent()``: UDP datagrams the bench has sent the firmware so far (MAVLink)."""
 

@@ -213,6 +213,23 @@ class LockstepClock(Clock):
         else:
             self._controls.append({"terminate": firmware.pid})
 
+    def firmware_code(self, firmware: Any) -> int | None:
+        # at the boundary where the host reported the exit (the world steps while the
+        # firmware runs, so the kernel may reap it a step or more before that); one that
+        # never ran an instant in virtual time (it died starting) is seen at once
+        iv = self._last
+        if (self._exited or self.released or self._host_gone or iv is None
+                or iv.instants == 0):
+            return firmware.poll()
+        return None
+
+    def shutdown_over(self, since_wall: float, since_sim: float, now_sim: float,
+                      grace_s: float) -> bool:
+        if self.released or self._host_gone:
+            return super().shutdown_over(since_wall, since_sim, now_sim, grace_s)
+        # virtual time: a firmware that hangs instead is the hang watchdog's (wall time)
+        return now_sim - since_sim > grace_s
+
     def release(self) -> None:
         """Put the firmware back on real time (it hung, or the run is given up)."""
         self.released = True

@@ -53,7 +53,7 @@ from .rig import Rig, physics_settings
 from .stops import Stop, StopReason, StopRules
 from .summary import RunSummary
 
-SHUTDOWN_GRACE_S = 3.0      # SIGTERM to SIGKILL of the firmware at the end, s
+SHUTDOWN_GRACE_S = 3.0      # SIGTERM to SIGKILL of the firmware at the end, s (virtual s in lockstep)
 
 
 @dataclass
@@ -312,7 +312,7 @@ class Run:
         rig, truth = self.rig, self.truth
         stop = self.rules.check(
             rig.world.time, rig.bus_alive(), rig.bus_exit_code(),
-            self.firmware.poll() if self.firmware is not None else None,
+            self.clock.firmware_code(self.firmware) if self.firmware is not None else None,
             truth.last_xy, self._distance)
         if stop is None:
             return False
@@ -391,9 +391,11 @@ class Run:
         reason = self.stop.reason.value if self.stop is not None else "end"
         self.rd.events.emit("firmware_stop", reason=reason)
         self.clock.terminate_firmware(fw)
-        deadline = time.monotonic() + SHUTDOWN_GRACE_S
+        clock, world = self.clock, self.rig.world
+        wall0, sim0 = time.monotonic(), world.time
         try:
-            self.loop.run(lambda: fw.poll() is not None or time.monotonic() > deadline)
+            self.loop.run(lambda: clock.firmware_code(fw) is not None
+                          or clock.shutdown_over(wall0, sim0, world.time, SHUTDOWN_GRACE_S))
         except Exception as e:  # keep going: the firmware must still be stopped
             self.rd.events.emit("error", where="shutdown", message=str(e))
         code = fw.stop(grace=0.5)

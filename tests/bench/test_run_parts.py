@@ -34,6 +34,24 @@ def test_an_unknown_clock_is_one_line_and_exit_2(tmp_path, capsys):
     assert isinstance(parse_clock("wall"), WallClock)
 
 
+def test_the_firmwares_shutdown_grace_is_virtual_time_under_lockstep():
+    # a loaded machine may take many wall seconds for a lockstep shutdown; a wall-time
+    # grace would SIGKILL it in one run and not the other (different logs, one seed)
+    fw = SimpleNamespace(poll=lambda: 0)              # exited, as the kernel sees it
+    long_ago = time.monotonic() - 60.0
+    wall = WallClock()
+    assert wall.shutdown_over(long_ago, 1.2, 1.25, grace_s=3.0)
+    assert wall.firmware_code(fw) == 0
+    lock = parse_clock("lockstep")
+    assert not lock.shutdown_over(long_ago, 1.2, 1.25, grace_s=3.0)
+    assert lock.shutdown_over(long_ago, 1.2, 4.3, grace_s=3.0)
+    # an exit is the host's to report once the firmware has run in virtual time
+    lock._last = SimpleNamespace(instants=10)
+    assert lock.firmware_code(fw) is None
+    lock._exited = True
+    assert lock.firmware_code(fw) == 0
+
+
 def _bound_wall_clock(dt: float) -> WallClock:
     clock = WallClock()
     clock.bind(SimpleNamespace(dt=dt), bus=None)
