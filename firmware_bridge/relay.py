@@ -16,7 +16,6 @@ Errors of the real side end the thread; ``state()`` says which (``"read"``, ``"w
 from __future__ import annotations
 
 import ctypes
-import importlib.util
 import os
 import struct
 import time
@@ -24,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .errors import MerbenchError
+from .native import built_library
 
 RING_BYTES = 8 << 20           # 64 s of a 1 Mbit/s bus both ways before records are lost
 _RECORD = struct.Struct("=dII")   # time s, length, direction (0 host, 1 device)
@@ -32,11 +32,7 @@ _ERRORS = {0: None, 1: "read", 2: "write", 3: "hungup", 4: "line"}
 
 def library_path() -> Path:
     """The built relay library (MerbenchError when the install did not build it)."""
-    spec = importlib.util.find_spec("firmware_bridge.librelay")
-    if spec is None or not spec.origin or not os.path.exists(spec.origin):
-        raise MerbenchError("the tap's relay is not built (reinstall merbench: pip install "
-                            "-e . builds it with the system C compiler)")
-    return Path(spec.origin)
+    return built_library("firmware_bridge.librelay", "the tap's relay")
 
 
 _lib: ctypes.CDLL | None = None

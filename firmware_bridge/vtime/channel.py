@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
-import importlib.util
 import mmap
 import os
 import tempfile
@@ -22,6 +21,7 @@ import time
 from pathlib import Path
 
 from ..errors import MerbenchError
+from ..native import built_library
 
 LOCKSTEP, SCALED = 1, 2
 NEVER = 2**63 - 1
@@ -50,11 +50,7 @@ _FW_TX, _FW_RX, _BUS_TX, _BUS_RX, _UDP_TX, _UDP_RX, _UNBLOCKED, _CPU, _THREADS, 
 
 def shim_path() -> Path:
     """The built shim library (raises MerbenchError when the install did not build it)."""
-    spec = importlib.util.find_spec("firmware_bridge.vtime.libvtime")
-    if spec is None or not spec.origin or not os.path.exists(spec.origin):
-        raise MerbenchError("the virtual-time shim is not built (reinstall merbench: "
-                            "pip install -e . builds it with the system C compiler)")
-    return Path(spec.origin)
+    return built_library("firmware_bridge.vtime.libvtime", "the virtual-time shim")
 
 
 STALE = ("the virtual-time shim was built from an older merbench (its shim.c has changed "
