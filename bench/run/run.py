@@ -17,6 +17,7 @@ Whatever happens, the run directory is complete (``bench.run_dir``).
 from __future__ import annotations
 
 import gc
+import os
 import signal
 import sys
 import time
@@ -163,10 +164,21 @@ class Run:
         rig = self.rig
         models = {s.id: s.model for s in rig.robot.servos}
         self.faults = FaultTimeline(
-            self.fault_script, self._fault_seed(), rig.world, rig.bus, self.rd.events.emit,
+            self.fault_script, self._fault_seed(), rig.world, rig.bus, self._emit_fault,
             self._distance, mocap=self.mocap.fast if self.mocap is not None else None,
             models=tuple(models[i] for i in rig.world.servo_ids))
         self.devices.also(self.faults.poll)
+
+    def _emit_fault(self, kind: str, **fields: Any) -> None:
+        """A fault event, with the firmware log's size when it began
+        (``firmware_log_bytes``): what the firmware printed after it can be told apart
+        from what it printed before (a study's ``detected`` column)."""
+        if kind == "fault":
+            try:
+                fields["firmware_log_bytes"] = os.path.getsize(self.rd.file("firmware.log"))
+            except OSError:      # no firmware of ours (serve, attach): no log
+                pass
+        self.rd.events.emit(kind, **fields)
 
     def _write_meta(self) -> None:
         cfg, rig = self.cfg, self.rig

@@ -430,14 +430,16 @@ DETECTED = re.compile(r"(?i)\bfault\b|\berror:")
 
 def fault_columns(rd: Path, summary: dict) -> dict[str, Any]:
     """A fault trial's own columns (docs/faults.md): whether the firmware kept running or
-    stopped with every torque off (survived), and whether its log said so (detected)."""
+    stopped with every torque off (survived), and whether its log said so (detected) in
+    what it printed after the first fault began."""
     applied = (summary.get("faults") or {}).get("applied") or []
     code = summary.get("firmware_exit_code")
     torque_on = summary.get("torque_on_at_end") or []
     try:
-        log = (rd / "firmware.log").read_text(errors="replace")
+        log = (rd / "firmware.log").read_bytes()
     except OSError:
-        log = ""
+        log = b""
+    log = log[_log_offset_at_first_fault(rd):].decode(errors="replace")
     return {
         "fault_start_s": applied[0]["t_start_s"] if applied else None,
         "firmware_exit_code": code, "torque_on_at_end": len(torque_on),
@@ -445,3 +447,17 @@ def fault_columns(rd: Path, summary: dict) -> dict[str, Any]:
         "survived": not torque_on and summary.get("stop_reason") != "error",
         "detected": bool(DETECTED.search(log)),
     }
+
+
+def _log_offset_at_first_fault(rd: Path) -> int:
+    """The firmware log's size, bytes, when the run's first fault began (its event's
+    ``firmware_log_bytes``); 0 when the events do not say (no fault, or no log)."""
+    try:
+        with open(rd / "events.jsonl") as f:
+            for line in f:
+                if '"kind": "fault"' in line:
+                    return int(json.loads(line).get("firmware_log_bytes") or 0)
+    except (OSError, ValueError):
+        pass
+    return 0
+

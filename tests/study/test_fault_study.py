@@ -5,12 +5,14 @@ table, the per-fault summary and the figure, with what the reference firmware di
 
 from __future__ import annotations
 
+import json
+
 import pandas as pd
 import pytest
 
 from bench.cli import main
+from bench.study.trial import fault_columns
 
-pytestmark = pytest.mark.slow      # two lockstep trials of about 8 s of sim time
 
 SMALL = """
 [study]
@@ -31,6 +33,7 @@ fault = ["none", "encoder_offset"]
 """
 
 
+@pytest.mark.slow      # two lockstep trials of about 8 s of sim time
 def test_a_small_fault_study_reports_survived_detected_and_distance_lost(tmp_path):
     spec = tmp_path / "small.toml"
     spec.write_text(SMALL)
@@ -53,3 +56,33 @@ def test_a_small_fault_study_reports_survived_detected_and_distance_lost(tmp_pat
         [base["distance_cm"] - trials[trials["fault"] == "encoder_offset"]["distance_cm"].iloc[0]],
         abs=1e-3)
     assert (out / "figures" / "faults.png").stat().st_size > 10_000
+    # the fault's event marks where the log stood when it began: the naming came after
+    rd = out / trials[trials["fault"] == "encoder_offset"]["run_dir"].iloc[0]
+    (event,) = [e for e in map(json.loads, (rd / "events.jsonl").read_text().splitlines())
+                if e["kind"] == "fault"]
+    log = (rd / "firmware.log").read_bytes()
+    assert 0 < event["firmware_log_bytes"] < len(log)
+    assert b"fault:" not in log[:event["firmware_log_bytes"]]
+    assert b"fault:" in log[event["firmware_log_bytes"]:]
+
+
+def _run_dir(tmp_path, log: str, events: list[dict]):
+    (tmp_path / "firmware.log").write_text(log)
+    (tmp_path / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in events))
+    return tmp_path
+
+
+def test_detected_counts_only_what_the_firmware_printed_after_the_fault_began(tmp_path):
+    before = "mer_gait: error: servo ID 3 did not answer the ping\n"
+    rd = _run_dir(tmp_path, before + "period 0 d_hat=0.5\n", [
+        {"t_sim": 0.0, "kind": "firmware_start"},
+        {"t_sim": 4.0, "kind": "fault", "fault": "servo_dead", "firmware_log_bytes": len(before)},
+        {"t_sim": 9.0, "kind": "fault_end", "fault": "servo_dead"}])
+    assert fault_columns(rd, {})["detected"] is False
+    with open(rd / "firmware.log", "a") as f:
+        f.write("mer_gait: fault: servo ID 23 (pitch_2) is not answering\n")
+    assert fault_columns(rd, {})["detected"] is True
+    # events that do not say (a run from before the field): the whole log counts
+    (tmp_path / "old").mkdir()
+    rd2 = _run_dir(tmp_path / "old", before, [{"t_sim": 4.0, "kind": "fault"}])
+    assert fault_columns(rd2, {})["detected"] is True
