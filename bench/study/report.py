@@ -46,17 +46,37 @@ def _cond_cell(v, field) -> str:
     return angle_label(float(v)) if field in ANGLE_FIELDS else str(v)
 
 
+# the condition key's fields (``Condition.key``) with no column of their own in the table
+_OTHER_FIELDS = ("a_leg", "period", "fault", "fw")
+
+
+def _other_fields(condition: str, row) -> str:
+    """What else sets a condition apart (``fault=overload, fw=--reboot-latched``), from
+    its key; A_leg from the trial's own column, as a fraction of π where it is one."""
+    out = []
+    for part in condition.split("/")[3:]:
+        key = part.partition("=")[0]
+        if key == "a_leg" and "a_leg" in row:
+            out.append(f"a_leg={_cond_cell(row['a_leg'], 'a_leg')}")
+        elif key in _OTHER_FIELDS:
+            out.append(part)
+    return ", ".join(out)
+
+
 def _conditions_table(trials) -> list[str]:
-    lines = ["| robot | terrain | mode | A_b | A_p | S_n | trials | cm/cycle (mean ± sd) | "
-             "BL/cycle | T_D=60 (s) | duty | stops |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    others = {c: _other_fields(c, g.iloc[0]) for c, g in trials.groupby("condition", sort=False)}
+    also = any(others.values())   # a column only when some condition needs it
+    lines = ["| robot | terrain | mode | A_b | A_p | S_n | " + ("also | " if also else "")
+             + "trials | cm/cycle (mean ± sd) | BL/cycle | T_D=60 (s) | duty | stops |",
+             "|---|---|---|---|---|---|" + ("---|" if also else "") + "---|---|---|---|---|---|"]
     for cond, g in trials.groupby("condition", sort=False):
         r = g.iloc[0]
         stops = ", ".join(f"{k} {v}" for k, v in g["stop_reason"].value_counts().items())
         td = g["t_d60_s"].dropna()
         lines.append(
             f"| {r['robot']} | {r['terrain']} | {r['mode']} | {_cond_cell(r['a_b'], 'a_b')} | "
-            f"{_cond_cell(r['a_p'], 'a_p')} | {_cond_cell(r['s_n'], 's_n')} | {len(g)} | "
+            f"{_cond_cell(r['a_p'], 'a_p')} | {_cond_cell(r['s_n'], 's_n')} | "
+            + (f"{others[cond]} | " if also else "") + f"{len(g)} | "
             f"{_fmt(g['cm_per_cycle'].mean())} ± {_fmt(g['cm_per_cycle'].std())} | "
             f"{_fmt(g['bl_per_cycle'].mean(), 3)} ± {_fmt(g['bl_per_cycle'].std(), 3)} | "
             + (f"{td.mean():.1f} ± {_fmt(td.std())} ({len(td)}/{len(g)})" if len(td) else "not reached")
