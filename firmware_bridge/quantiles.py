@@ -6,7 +6,8 @@ of a run of any length.
 kept exactly. Memory is at most ``limit / resolution`` counts (4 bytes each), however
 many values come. ``percentile(q)`` is numpy's default (linear interpolation between
 order statistics) over the values as binned, so it is exact to ``resolution / 2``;
-``rms()``, ``max()`` and ``count`` are exact.
+``rms()``, ``max()`` and ``count`` are exact, and so is ``count_over(t)`` for each
+threshold ``t`` named at construction (counted as values come, not from the bins).
 """
 
 from __future__ import annotations
@@ -20,9 +21,10 @@ import numpy as np
 class Quantiles:
     """Counts of non-negative values at ``resolution`` (their unit) below ``limit``."""
 
-    def __init__(self, resolution: float, limit: float):
+    def __init__(self, resolution: float, limit: float, thresholds: tuple[float, ...] = ()):
         if resolution <= 0 or limit <= resolution:
             raise ValueError("resolution must be > 0 and limit > resolution")
+        self._over_t = {float(t): 0 for t in thresholds}   # values > t, exact
         self.resolution = float(resolution)
         self.limit = float(limit)
         self._bins = int(math.ceil(limit / resolution))
@@ -40,6 +42,8 @@ class Quantiles:
         self.count += int(v.size)
         self._sum_sq += float(np.dot(v, v))
         self._max = max(self._max, float(v.max()))
+        for t in self._over_t:
+            self._over_t[t] += int(np.count_nonzero(v > t))
         big = v >= self.limit
         if big.any():
             self._over.extend(v[big].tolist())
@@ -54,6 +58,11 @@ class Quantiles:
             grown[:self._counts.size] = self._counts
             self._counts = grown
         np.add.at(self._counts, idx, 1)
+
+    def count_over(self, t: float) -> int:
+        """How many values were greater than ``t``, exactly; ``t`` must be one of the
+        thresholds given at construction (KeyError otherwise)."""
+        return self._over_t[float(t)]
 
     def rms(self) -> float | None:
         return math.sqrt(self._sum_sq / self.count) if self.count else None

@@ -43,15 +43,19 @@ from abc import ABC, abstractmethod
 from array import array
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
+
+import numpy as np
 
 from firmware_bridge.errors import MerbenchError
+from firmware_bridge.quantiles import Quantiles
 
 from ..pacer import Pacer
 
 POLL_S = 0.05               # stop rules and device events, s of wall time (20 Hz)
 OVERRUN_S = 0.002           # a step started later than this is an overrun, s
 MAX_LAG_S = 0.25            # further behind than this, the wall clock gives time up, s
+LATE_LIMIT_S = 2 * MAX_LAG_S  # step lateness beyond this is rare (a resync follows): kept exactly
 
 
 @dataclass(frozen=True)
@@ -194,7 +198,7 @@ class WallClock(Clock):
         self.overrun_s = overrun_s
         self.max_lag_s = max_lag_s
         self.pacer: Pacer | None = None
-        self._late = array("d")   # every step's lateness, s: 8 bytes a step for the run
+        self._late = StepLateness()
 
     def bind(self, world: Any, bus: Any) -> None:
         super().bind(world, bus)
@@ -243,27 +247,52 @@ class WallClock(Clock):
         return {"overruns": p.overruns, "worst_lateness_ms": round(p.worst_lateness * 1e3, 3)}
 
 
-def paced_summary(p: Pacer, overrun_s: float, late_s: Sequence[float]) -> dict[str, Any]:
+class StepLateness:
+    """Every step's lateness, counted in bounded memory (``Quantiles`` at 1 us; beyond
+    ``LATE_LIMIT_S`` kept exactly): an hour at 500 Hz kept step by step was 14 MiB.
+    ``add`` only appends to a buffer, handed to the counts every ``BATCH`` steps, so the
+    loop does not pay a numpy call a step."""
+
+    BATCH = 4096
+    THRESHOLDS_S = (0.001, 0.002)       # the summary's over_1ms and over_2ms
+
+    def __init__(self):
+        self._q = Quantiles(1e-6, LATE_LIMIT_S, thresholds=self.THRESHOLDS_S)
+        self._buf = array("d")
+
+    def _drain(self) -> None:
+        if self._buf:
+            self._q.add(np.frombuffer(self._buf, float))
+            del self._buf[:]
+
+    def append(self, late_s: float) -> None:
+        """Count one step's lateness, s."""
+        buf = self._buf
+        buf.append(late_s)
+        if len(buf) >= self.BATCH:
+            self._drain()
+
+    def summary_ms(self) -> dict[str, Any]:
+        """How late steps started (ms): median, p99, max, and counts over 1 and 2 ms;
+        {} before any step."""
+        self._drain()
+        q = self._q
+        if not q.count:
+            return {}
+        return {"p50": round(q.percentile(50) * 1e3, 4), "p99": round(q.percentile(99) * 1e3, 4),
+                "max": round(q.max() * 1e3, 3), "over_1ms": q.count_over(0.001),
+                "over_2ms": q.count_over(0.002), "steps": q.count}
+
+
+def paced_summary(p: Pacer, overrun_s: float, late: StepLateness) -> dict[str, Any]:
     """The summary part of a clock paced by ``p`` on the wall clock (steps, overruns over
-    ``overrun_s`` s, lateness of each step ``late_s`` s)."""
+    ``overrun_s`` s, and the steps' lateness ``late``)."""
     return {"physics_steps": p.steps, "overruns": p.overruns, "resyncs": p.resyncs,
             "lost_time_s": round(p.lost_time, 3),
             "overrun_threshold_ms": round(overrun_s * 1e3, 3),
-            "step_lateness_ms": lateness_ms(late_s),
+            "step_lateness_ms": late.summary_ms(),
             "worst_lateness_ms": round(p.worst_lateness * 1e3, 3),
             "fell_behind_realtime": bool(p.overruns)}
-
-
-def lateness_ms(late_s: Sequence[float]) -> dict[str, Any]:
-    """How late steps started (ms): median, p99, max, and counts over 1 and 2 ms."""
-    import numpy as np
-
-    late = np.array(late_s, float) * 1e3
-    if not late.size:
-        return {}
-    return {"p50": round(float(np.median(late)), 4), "p99": round(float(np.percentile(late, 99)), 4),
-            "max": round(float(late.max()), 3), "over_1ms": int((late > 1).sum()),
-            "over_2ms": int((late > 2).sum()), "steps": int(late.size)}
 
 
 def _no_cpu_scale(name: str, cpu_scale: float) -> None:

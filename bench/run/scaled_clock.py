@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import select
 import time
-from array import array
 from pathlib import Path
 from typing import Any, Callable
 
@@ -31,7 +30,7 @@ from firmware_bridge.vtime.attach import (ATTACH_NAME, default_attach_file, remo
 from firmware_bridge.vtime.channel import SCALED, Channel, check_shim
 
 from ..pacer import Pacer
-from .clock import MAX_LAG_S, OVERRUN_S, POLL_S, Clock, Tick, paced_summary
+from .clock import MAX_LAG_S, OVERRUN_S, POLL_S, Clock, StepLateness, Tick, paced_summary
 
 MAX_SCALE = 10.0
 BEHIND_EVERY_S = 5.0         # wall s between two scaled_behind events while behind
@@ -56,7 +55,7 @@ class ScaledClock(Clock):
         self.overrun_s, self.max_lag_s = overrun_s, max_lag_s
         self.channel: Channel | None = None
         self.pacer: Pacer | None = None
-        self._late = array("d")   # every step's lateness, s: 8 bytes a step for the run
+        self._late = StepLateness()
         self._attach_files: list[Path] = []
         self._events: list[dict[str, Any]] = []
         self._next_behind = float("-inf")

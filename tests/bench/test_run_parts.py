@@ -289,3 +289,24 @@ def test_a_registered_clock_serves_the_bus_in_the_worlds_process(tmp_path, monke
     meta = json.loads((res.run_dir / "meta.json").read_text())
     assert meta["bus"]["process_pid"] is None and s["bus_scheduler"] == "in the world's process"
     assert (res.run_dir / "bus_capture.jsonl").read_text().count('"d": "device"') == 2 + got["hub_reads"]
+
+
+def test_step_lateness_is_counted_in_bounded_memory_as_numpy_counts_it():
+    from bench.run.clock import StepLateness
+
+    rng = np.random.default_rng(4)
+    late = np.concatenate([rng.exponential(0.4e-3, 3 * StepLateness.BATCH + 123),
+                           [0.001, 0.002, 0.9]])        # on both thresholds, beyond the limit
+    rng.shuffle(late)
+    counter = StepLateness()
+    for x in late:
+        counter.append(float(x))
+    assert len(counter._buf) < StepLateness.BATCH         # handed on in batches
+    s = counter.summary_ms()
+    ms = late * 1e3
+    assert s["steps"] == late.size
+    assert s["over_1ms"] == int((ms > 1).sum()) and s["over_2ms"] == int((ms > 2).sum())
+    assert s["max"] == 900.0
+    assert s["p50"] == pytest.approx(np.median(ms), abs=0.55e-3)       # to 1 us bins
+    assert s["p99"] == pytest.approx(np.percentile(ms, 99), abs=0.55e-3)
+    assert StepLateness().summary_ms() == {}

@@ -24,6 +24,21 @@ def test_percentiles_match_numpy_to_half_the_resolution():
     assert q.max() == 0.5
 
 
+def test_counts_over_thresholds_match_numpy_exactly():
+    # values on and within half a bin of the thresholds, where binned counts would be wrong
+    rng = np.random.default_rng(3)
+    values = np.concatenate([rng.exponential(0.5e-3, 50_000), [1e-3, 2e-3, 1e-3 + 1e-9,
+                                                                2e-3 - 1e-9, 0.3]])
+    rng.shuffle(values)
+    q = Quantiles(1e-6, 0.1, thresholds=(1e-3, 2e-3))
+    for chunk in np.array_split(values, 13):
+        q.add(chunk)
+    assert q.count_over(1e-3) == int((values > 1e-3).sum())
+    assert q.count_over(2e-3) == int((values > 2e-3).sum())
+    with pytest.raises(KeyError):
+        q.count_over(5e-3)
+
+
 def test_values_on_the_grid_are_exact():
     # 150 values: 0 mm fifty times, then 1..100 mm; rank 0.95 * 149 = 141.55 lies between
     # 92 and 93 mm
