@@ -165,7 +165,8 @@ class Bus:
 
     def serve_forever(self, stop: threading.Event | None = None, idle: float = 0.01,
                       watch: tuple[int, ...] = (),
-                      after: Callable[[list[int]], bool | None] | None = None) -> None:
+                      after: Callable[[list[int]], bool | None] | None = None,
+                      rate: float = 1.0) -> None:
         """Serve until ``stop`` is set (or KeyboardInterrupt, which propagates).
 
         Args:
@@ -175,14 +176,18 @@ class Bus:
             watch: more file descriptors to wake on.
             after: called after each service with the descriptors that were readable;
                 the loop ends when it returns False.
+            rate: the bus's clock (``clock`` of the constructor) runs ``rate`` x as fast
+                as the wall clock (a firmware on scaled time); its deadlines are turned
+                into wall-clock waits by it.
         """
         fds = [self.fileno(), *watch]
+        clock = self._clock
         while stop is None or not stop.is_set():
-            now = time.monotonic()
+            now = clock()
             due = self.next_wakeup()
-            wait = idle if due is None else min(idle, max(due - now, 0.0))
+            wait = idle if due is None else min(idle, max((due - now) / rate, 0.0))
             ready, _, _ = select.select(fds, [], [], wait)   # µs resolution (poll/epoll: ms)
-            self.service(time.monotonic())
+            self.service(clock())
             if after is not None and after(ready) is False:
                 return
 

@@ -11,7 +11,9 @@ step and a request never delays one (docs/realtime.md). The child runs
    "hub": ID, "capture": PATH or null, "capture_started": MONOTONIC_S}}``: slot k of the
    seam is the servo with ID ``slots[k]``. Once it has mapped the seam it prints
    ``{"serving": true}`` (the parent then unlinks the file: nothing is left behind,
-   even after a kill -9). While serving it also reads ``{"fault": {"n": N, "kind": ...}}``
+   even after a kill -9). With ``"scaled": {"scale": K, "at": S, "wall": W}`` it times
+   replies on a firmware's scaled clock, which read S s when the wall's MONOTONIC read W
+   and runs K x as fast. While serving it also reads ``{"fault": {"n": N, "kind": ...}}``
    and ``{"fault_end": N}``: scripted faults (``bus_faults``), whose counts its stats give.
 3. It serves until stdin closes or reads ``{"stop": true}`` (SIGINT is ignored: on
    Ctrl-C the parent still needs the bus while the firmware shuts down; SIGTERM ends
@@ -191,7 +193,11 @@ def child_main(argv: list[str] | None = None) -> int:
     engine = CountingEngine(BusEngine(devices, clock))
     capture = None
     host_box: list[Any] = []
-    bus_clock = (lambda: host_box[0].time()) if lockstep is not None else time.monotonic
+    bus_clock, rate = (lambda: host_box[0].time()) if lockstep is not None else time.monotonic, 1.0
+    scaled = serve.get("scaled")
+    if scaled is not None:                       # the firmware's clock, K x the wall's
+        rate, s0, m0 = float(scaled["scale"]), float(scaled["at"]), float(scaled["wall"])
+        bus_clock = lambda: s0 + rate * (time.monotonic() - m0)  # noqa: E731
     if serve.get("capture"):
         repeatable = lockstep is not None        # no wall-clock fields in a lockstep capture
         capture = CaptureWriter(serve["capture"], started=serve.get("capture_started",
@@ -261,7 +267,7 @@ def child_main(argv: list[str] | None = None) -> int:
             host_box.append(host)
             host.run()
         else:
-            bus.serve_forever(stop, idle=IDLE_S, watch=(0,), after=after)
+            bus.serve_forever(stop, idle=IDLE_S, watch=(0,), after=after, rate=rate)
         # last replies still due go out before the port closes
         end = time.monotonic() + 0.05
         while bus.next_deadline() is not None and time.monotonic() < end:

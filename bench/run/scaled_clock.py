@@ -3,10 +3,12 @@
 The firmware runs under the preloaded shim in its scaled mode (``firmware_bridge.vtime``):
 its clock reads run at K x real time and its sleeps and timeouts last 1/K as long. The
 world is paced at K x wall time (step k due ``k dt / K`` of wall after the start, an
-overrun being a step started more than ``overrun_s`` of wall late), and the bus, served
-in the world's process while the clock waits, times its replies on the firmware's time,
-so the wire looks the same to the firmware at any K. 0 < K <= 10; K < 1 gives a loaded
-machine room to keep up.
+overrun being a step started more than ``overrun_s`` of wall late), and the bus, in its
+own process as under the wall clock, times its replies on the firmware's time, so the
+wire looks the same to the firmware at any K. 0 < K <= 10; K < 1 gives a loaded machine
+room to keep up. (Served in the world's process, the bus's service calls, up to 3 ms of
+wall each, came between a step's deadline and its start: most of the late steps at
+K = 0.5, docs/realtime.md.)
 
 A world that cannot keep K x wall falls behind the firmware, whose clock runs at K x
 wall whatever the world does: past ``max_lag_s`` of wall the pacer gives the lost time
@@ -22,7 +24,7 @@ from __future__ import annotations
 import select
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from firmware_bridge.errors import MerbenchError
 from firmware_bridge.vtime.attach import (ATTACH_NAME, default_attach_file, remove_attach_file,
@@ -46,7 +48,6 @@ class ScaledClock(Clock):
     """K x wall time; see the module docstring."""
 
     name = "scaled"
-    bus_in_world = True
     preloads = True
 
     def __init__(self, k: float, overrun_s: float = OVERRUN_S, max_lag_s: float = MAX_LAG_S):
@@ -79,8 +80,11 @@ class ScaledClock(Clock):
     def firmware_env(self) -> dict[str, str]:
         return self.channel.env()
 
-    def bus_time(self) -> Callable[[], float]:
-        return lambda: self.channel.scaled_time() if self.channel is not None else 0.0
+    def bus_serve_options(self, seam: Any) -> dict[str, Any]:
+        """The bus process times replies on the firmware's clock: one reading of it
+        against the wall's, and K."""
+        wall = time.monotonic()
+        return {"scaled": {"scale": self.k, "at": self.channel.scaled_time(), "wall": wall}}
 
     def start(self, wall0: float) -> None:
         self.pacer.start(wall0)
@@ -96,18 +100,12 @@ class ScaledClock(Clock):
                 "firmware_ahead_s": round(max(0.0, self.k * wall - sim), 3)}
 
     def next_step(self) -> Tick:
-        pacer, bus, ch = self.pacer, self.bus, self.channel
-        fds = [bus.fileno()]
+        pacer = self.pacer
         while True:
             now = time.monotonic()
-            bus.service(ch.scaled_time())
             if pacer.due(now):
                 break
-            deadline = pacer.next_deadline()
-            wake = bus.next_wakeup()
-            if wake is not None:
-                deadline = min(deadline, ch.to_real(wake))
-            select.select(fds, [], [], max(deadline - now, 0.0))
+            select.select([], [], [], pacer.next_deadline() - now)   # µs resolution
         resyncs, overruns = pacer.resyncs, pacer.overruns
         late = pacer.mark_step(now)
         self._late.append(late)
