@@ -10,10 +10,11 @@ Layout (``runs/<UTC stamp>-<label>/``)::
     *.csv           logs, flushed at least every ``flush_interval`` seconds
     *.png           plots, drawn at the end
 
-Crash safety: events are flushed as they are written; CSV logs are flushed by
-``RunDirectory.flush_if_due()`` (the run loop calls it each step) and on close; JSON
-files are replaced atomically (temp file, fsync, rename; the live summary of each flush
-in a thread of its own, without the fsync), so a reader never sees half of one. A new
+Crash safety: events are flushed as they are written; CSV rows are kept in memory and
+handed to a writer thread by ``RunDirectory.flush_if_due()`` (the run loop calls it each
+step), which writes them, then the live summary, in that order; JSON files are replaced
+atomically (temp file, fsync, rename; the live summary without the fsync), so a reader
+never sees half of one. A new
 directory appears whole (made under a temporary name, then renamed).
 A full disk: the directory holds ``RESERVE_BYTES`` in ``.reserve`` from its start and
 gives them back when a write fails (``release_reserve``), so the run's last event and
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import csv
 import errno
+import io
 import json
 import os
 import platform
@@ -32,6 +34,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterable
@@ -54,40 +57,54 @@ def _json_bytes(data: Any) -> bytes:
     return (json.dumps(data, indent=2, sort_keys=False, default=_json_default) + "\n").encode()
 
 
-class _LiveWriter:
-    """Replaces one file with the latest payload given, in a thread of its own, so the
-    caller never waits for the disk: on ext4 the rename over the old file starts the
-    new one's writeback and blocked the world's loop for milliseconds every flush.
+class _DiskWriter:
+    """A run directory's writes to disk, in a thread of its own and in the order given,
+    so the run loop never waits for the disk: the logs' chunks (``put_log``, appended)
+    and the live summary (``put_summary``, replacing the file as ``write_atomic`` does,
+    without fsync). Measured in the loop's thread on a shared ext4 disk: the rename of
+    the live summary blocked it for milliseconds every flush, and a log's flush for up
+    to 0.7 s once in a 20 s run.
 
-    Atomic as ``write_atomic`` (no fsync). Payloads given while one is being written
-    are coalesced to the latest. An error in the thread is raised by the next ``put``
-    (or ``drain(raise_error=True)``), so a full disk still reaches the run loop.
+    A summary given while an older one still waits replaces it, at the end of the queue,
+    so a summary never lands before the log rows it counts. An error in the thread is
+    raised by the next ``put_*`` (or ``drain(raise_error=True)``), so a full disk still
+    reaches the run loop. The thread's Python between its system calls is a few lines,
+    so it never holds the GIL long when the loop wakes.
     """
 
-    def __init__(self, path: Path):
-        self.path = path
+    def __init__(self):
         self._cond = threading.Condition()
-        self._pending: bytes | None = None
+        self._jobs: deque[tuple[Any, bytes]] = deque()   # (file object or summary path, data)
         self._busy = False
         self._error: BaseException | None = None
         self._thread: threading.Thread | None = None
 
-    def put(self, payload: bytes) -> None:
+    def _put(self, target: Any, data: bytes, replace: bool) -> None:
         with self._cond:
             if self._error is not None:
                 e, self._error = self._error, None
                 raise e
-            self._pending = payload
+            if replace:
+                self._jobs = deque(j for j in self._jobs if j[0] != target)
+            self._jobs.append((target, data))
             self._cond.notify_all()
         if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="live-summary", daemon=True)
+            self._thread = threading.Thread(target=self._run, name="run-dir-writer", daemon=True)
             self._thread.start()
 
+    def put_log(self, f, data: bytes) -> None:
+        """Append ``data`` to the open binary file ``f`` (and flush it to the OS)."""
+        self._put(f, data, replace=False)
+
+    def put_summary(self, path: Path, payload: bytes) -> None:
+        """Replace ``path`` with ``payload``, atomically."""
+        self._put(path, payload, replace=True)
+
     def drain(self, raise_error: bool = False) -> None:
-        """Wait until every payload given is on disk (or failed); ``raise_error``:
-        raise the thread's error now rather than at the next ``put``."""
+        """Wait until everything given is on disk (or failed); ``raise_error``: raise
+        the thread's error now rather than at the next ``put_*``."""
         with self._cond:
-            while self._pending is not None or self._busy:
+            while self._jobs or self._busy:
                 self._cond.wait()
             e = self._error
             if raise_error:
@@ -98,11 +115,16 @@ class _LiveWriter:
     def _run(self) -> None:
         while True:
             with self._cond:
-                while self._pending is None:
+                while not self._jobs:
                     self._cond.wait()
-                payload, self._pending, self._busy = self._pending, None, True
+                target, data = self._jobs.popleft()
+                self._busy = True
             try:
-                write_atomic(self.path, payload, sync=False)
+                if isinstance(target, Path):
+                    write_atomic(target, data, sync=False)
+                else:
+                    target.write(data)
+                    target.flush()
             except BaseException as e:   # handed to the caller's thread
                 with self._cond:
                     self._error = e
@@ -124,14 +146,19 @@ def _json_default(o: Any) -> Any:
 
 
 class CsvLog:
-    """A CSV log with a fixed header, buffered, flushed by the run directory."""
+    """A CSV log with a fixed header. Rows are kept in memory until the run directory
+    flushes (its ``flush``: handed to its disk writer's thread, so the loop never waits
+    for the disk); ``flush()`` here writes everything now (a reader of the file)."""
 
-    def __init__(self, path: Path, header: Iterable[str]):
+    def __init__(self, path: Path, header: Iterable[str], disk: _DiskWriter | None = None):
         self.path = path
         self.header = list(header)
-        self._file = open(path, "w", newline="")
-        self._writer = csv.writer(self._file)
+        self._file = open(path, "wb")
+        self._text = io.StringIO()
+        self._writer = csv.writer(self._text)
+        self._disk = disk
         self._writer.writerow(self.header)
+        self._file.write(self._take())
         self._file.flush()
         self.rows = 0
 
@@ -139,11 +166,42 @@ class CsvLog:
         self._writer.writerow(row)
         self.rows += 1
 
+    def _take(self) -> bytes:
+        """The rows written since the last call, as bytes."""
+        text = self._text.getvalue()
+        self._text.seek(0)
+        self._text.truncate()
+        return text.encode()
+
+    def hand_off(self) -> None:
+        """The rows so far to the disk writer's thread (at once without one)."""
+        if self._disk is None:
+            self.flush()
+            return
+        data = self._take()
+        if data and not self._file.closed:
+            self._disk.put_log(self._file, data)
+
     def flush(self) -> None:
+        """Everything written so far to the file, now (after what was handed off)."""
+        if self._disk is not None:
+            self._disk.drain(raise_error=True)
+        data = self._take()
         if not self._file.closed:
+            if data:
+                self._file.write(data)
             self._file.flush()
 
     def close(self) -> None:
+        try:
+            if self._disk is not None:
+                self._disk.drain(raise_error=True)
+            data = self._take()
+            if data and not self._file.closed:
+                self._file.write(data)
+        except OSError as e:        # a full disk: what did not fit is lost
+            if not disk_full(e):
+                raise
         _close_file(self._file)
 
 
@@ -224,7 +282,7 @@ class RunDirectory:
         self._logs: dict[str, CsvLog] = {}
         self._last_flush = time.monotonic()
         self.summary: dict[str, Any] = {"status": "running", "interrupted": True}
-        self._live: _LiveWriter | None = None
+        self._live: _DiskWriter | None = None   # the logs' and the live summary's writes
         # A new directory appears whole, with its summary: made under a temporary name
         # and renamed, so a kill at any moment leaves none or one that says "running".
         final = self.path
@@ -273,7 +331,9 @@ class RunDirectory:
         return self.path / name
 
     def csv(self, name: str, header: Iterable[str]) -> CsvLog:
-        log = CsvLog(self.path / name, header)
+        if self._live is None:
+            self._live = _DiskWriter()
+        log = CsvLog(self.path / name, header, self._live)
         self._logs[name] = log
         return log
 
@@ -300,8 +360,10 @@ class RunDirectory:
         return True
 
     def flush(self, live_summary: dict | None = None) -> None:
+        """Hand the logs' new rows, then the live summary, to the disk writer's thread
+        (in that order: the summary never counts rows the logs do not have)."""
         for log in self._logs.values():
-            log.flush()
+            log.hand_off()
         if live_summary is not None:
             # written in the background without fsync: it is rewritten every flush and a
             # killed run loses nothing without it, while the fsyncs and the rename
@@ -309,8 +371,8 @@ class RunDirectory:
             # written in this thread and synced
             self.summary.update(live_summary)
             if self._live is None:
-                self._live = _LiveWriter(self.path / "summary.json")
-            self._live.put(_json_bytes(self.summary))
+                self._live = _DiskWriter()
+            self._live.put_summary(self.path / "summary.json", _json_bytes(self.summary))
 
     def close(self, summary: dict[str, Any], interrupted: bool) -> None:
         """Close every log and write the final summary."""
