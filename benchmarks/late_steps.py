@@ -306,7 +306,7 @@ def main() -> int:
         summary = json.loads((Path(tmp) / "run" / "summary.json").read_text())
 
     n_rec = len(probe.rows[0]) - 23 if probe.rows else 0
-    rec_names = [f"ph_{n.removesuffix('Recorder').lower()}" for n in probe.recorders][:n_rec]
+    rec_names = [f"ph_rec_{n.removesuffix('Recorder').lower()}" for n in probe.recorders][:n_rec]
     names = (["deadline", "start", "prev_end", "end", "late", "ph_servo", "ph_physics"]
              + rec_names + ["ph_poll", "ph_flush", "rq_wait_s", "nivcsw", "nvcsw", "majflt",
                             "minflt", "work_rq_wait_s", "work_nivcsw", "work_majflt",
