@@ -123,6 +123,9 @@ def _json_default(o: Any) -> Any:
     return str(o)
 
 
+LINE_END = "\r\n"          # csv.writer's default line terminator, which CsvLog uses
+
+
 class CsvLog:
     """A CSV log with a fixed header, buffered, flushed by the run directory."""
 
@@ -137,6 +140,13 @@ class CsvLog:
 
     def write(self, row: Iterable[Any]) -> None:
         self._writer.writerow(row)
+        self.rows += 1
+
+    def write_line(self, line: str) -> None:
+        """A row formatted as ``write`` would write it: cells that need no quoting,
+        joined by commas, ending in ``LINE_END``. The recorders' per-row path (one
+        ``%`` format instead of a cell at a time)."""
+        self._file.write(line)
         self.rows += 1
 
     def flush(self) -> None:

@@ -79,6 +79,7 @@ class LockstepClock(Clock):
         self._sock: socket.socket | None = None
         self._host_seam: SharedSeam | None = None
         self._last: pipeline.Interval | None = None
+        self._flags = b""
         self._exited = False
         self._host_gone = False
         self.steps = 0
@@ -191,8 +192,10 @@ class LockstepClock(Clock):
         seam = self.seam
         for slot, values in iv.commands:
             seam.publish_command_values(slot, values)
-        for k, f in enumerate(iv.flags):
-            seam.set_watchdog_expired(k, bool(f))
+        if iv.flags != self._flags:             # rarely: a Bus Watchdog expired or cleared
+            self._flags = iv.flags
+            for k, f in enumerate(iv.flags):
+                seam.set_watchdog_expired(k, bool(f))
         seam.set_bus_counts(*iv.counts)
         if iv.firmware == pipeline.EXITED and not self._exited:
             self._exited = True

@@ -161,6 +161,13 @@ class LockstepHost:
         self.released = False
         self._firmware = RUNNING
         self._versions = [-1] * len(self.slots)
+        # each servo's Bus Watchdog register, compared in place at every step with -1
+        # (expired): (memory, start, end, the bytes of -1)
+        self._watchdogs = []
+        for _, d in self.slots:
+            it = d.table.spec.item("Bus Watchdog")
+            minus_one = b"\xff" * (it.end - it.address) if it.signed else None
+            self._watchdogs.append((d.table.mem, it.address, it.end, minus_one))
 
     def time(self) -> float:
         """Virtual time, s."""
@@ -189,7 +196,7 @@ class LockstepHost:
             if v != self._versions[i]:
                 self._versions[i] = v
                 cmds.append((slot, pack_command(d.command)))
-        flags = bytes(d.table.get("Bus Watchdog") == -1 for _, d in self.slots)
+        flags = bytes(mem[a:e] == minus_one for mem, a, e, minus_one in self._watchdogs)
         return to_world(k, self.ls.now, self.ls.events, self._firmware, self.counts(), flags,
                         cmds, notes)
 

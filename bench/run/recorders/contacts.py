@@ -12,6 +12,7 @@ from typing import Sequence
 
 import numpy as np
 
+from ...run_dir import LINE_END
 from .base import Recorder, Schedule, read_back, read_table
 
 NAME = "contacts.csv"
@@ -35,15 +36,16 @@ class ContactRecorder(Recorder):
         self.world = world
         self.bits = [robot.hub_bit(f) for f in world.foot_names]
         self.log = rd.csv(NAME, columns(world.foot_names))
+        self._row = "%.6f,%d" + ",%d" * len(world.foot_names) + LINE_END
         self.schedule = Schedule(RATE_HZ)
         self.foot_columns = list(world.foot_names)
 
     def record(self, t: float, wall: float) -> None:
         if not self.schedule.due(t):
             return
-        c = self.world.foot_contacts()
-        mask = int(sum(1 << b for b, on in zip(self.bits, c) if on))
-        self.log.write([f"{t:.6f}", mask, *(int(v) for v in c)])
+        c = self.world.foot_contacts().tolist()
+        mask = sum(1 << b for b, on in zip(self.bits, c) if on)
+        self.log.write_line(self._row % (t, mask, *c))
 
     def matrix(self) -> tuple[np.ndarray, np.ndarray]:
         """(sample times (n,) s, contacts (n, feet) bool) written so far (read back from

@@ -13,6 +13,7 @@ from typing import Sequence
 
 import numpy as np
 
+from ...run_dir import LINE_END
 from .base import Recorder, Schedule, read_back, read_table
 
 NAME = "servos.csv"
@@ -36,17 +37,16 @@ class ServoRecorder(Recorder):
     def __init__(self, rd, world):
         self.world = world
         self.log = rd.csv(NAME, columns(world.joint_names))
+        # goal, present %.5f; velocity, current %.4f (rad, rad/s, A)
+        self._row = "%.6f" + ",%.5f,%.5f,%.4f,%.4f" * len(world.joint_names) + LINE_END
         self.schedule = Schedule(RATE_HZ)
         self.first_goal = f"{world.joint_names[0]}_goal" if world.joint_names else None
 
     def record(self, t: float, wall: float) -> None:
         if not self.schedule.due(t):
             return
-        goal, present, vel, cur = self.world.servo_table()
-        row = [f"{t:.6f}"]
-        for g, p, v, c in zip(goal, present, vel, cur):
-            row += [f"{g:.5f}", f"{p:.5f}", f"{v:.4f}", f"{c:.4f}"]
-        self.log.write(row)
+        table = np.stack(self.world.servo_table(), axis=1)     # rows: joints, as FIELDS
+        self.log.write_line(self._row % (t, *table.ravel().tolist()))
 
     def goals(self) -> tuple[np.ndarray, np.ndarray]:
         """(sample times (n,) s, the first joint's goal (n,) rad) written so far (read

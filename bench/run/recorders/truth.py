@@ -14,6 +14,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from ...run_dir import LINE_END
 from .base import Recorder, Schedule, read_back, read_table
 
 NAME = "truth.csv"
@@ -40,6 +41,9 @@ class TruthRecorder(Recorder):
     def __init__(self, rd, world, on_row: Callable[..., Any] | None = None):
         self.world = world
         self.log = rd.csv(NAME, columns(world.joint_names))
+        cells = ",".join(["%.6f"] * (len(HEAD_COLUMNS) + len(world.joint_names)))
+        self._row = f"%.6f,%.6f,{cells}{LINE_END}"
+        self._row_no_wall = f"%.6f,,{cells}{LINE_END}"     # wall time kept out of the log
         self.schedule = Schedule(RATE_HZ)
         self.on_row = on_row
         self.first_xy: tuple[float, float] | None = None     # the head's, m
@@ -50,8 +54,12 @@ class TruthRecorder(Recorder):
             return
         pos, quat = self.world.head_pose()
         q = self.world.joint_positions()
-        self.log.write([f"{t:.6f}", "" if wall is None else f"{wall:.6f}", *(f"{v:.6f}" for v in pos),
-                        *(f"{v:.6f}" for v in quat), *(f"{v:.6f}" for v in q)])
+        if wall is None:
+            self.log.write_line(self._row_no_wall % (t, *pos.tolist(), *quat.tolist(),
+                                                     *q.tolist()))
+        else:
+            self.log.write_line(self._row % (t, wall, *pos.tolist(), *quat.tolist(),
+                                             *q.tolist()))
         self.last_xy = (float(pos[0]), float(pos[1]))
         if self.first_xy is None:
             self.first_xy = self.last_xy
