@@ -472,7 +472,7 @@ class ServoBank:
                 self._pref[i], self._vref[i], self._active[i] = goal, 0.0, False
             else:
                 self._active[i] = True
-        self._any_profile = bool(self._active.any() or (self._velmode & self._on).any())
+        self._any_profile = None        # worked out at the next step (one per update)
 
     # -- the per-update path (vectorised) ------------------------------------------------
     def step(self, shaft_angle: np.ndarray, shaft_speed: np.ndarray):
@@ -498,6 +498,8 @@ class ServoBank:
         self._count += 1
         if self._count % self.SLOW_EVERY == 0:
             self._slow_checks(dt * self.SLOW_EVERY)
+        if self._any_profile is None:
+            self._any_profile = bool(self._active.any() or (self._velmode & self._on).any())
         if self._any_profile:
             self._run_profiles(p)
         # controller: output counts = raw0 - kw*speed (the D / velocity-P term is folded

@@ -53,7 +53,7 @@ class Quantiles:
                              np.int32)
             grown[:self._counts.size] = self._counts
             self._counts = grown
-        np.add.at(self._counts, idx, 1)
+        self._counts[:top] += np.bincount(idx, minlength=top).astype(np.int32)
 
     def rms(self) -> float | None:
         return math.sqrt(self._sum_sq / self.count) if self.count else None

@@ -152,6 +152,7 @@ class SharedSeam:
         self._state_cols: list[list] = []
         self._state_objs: list[ServoState | None] = []
         self._contact_cache: tuple[float, ContactState] = (-1.0, ContactState())
+        self._contacts_published: ContactState | None = None    # writer's last
 
     @staticmethod
     def size(slots: int) -> int:
@@ -299,6 +300,11 @@ class SharedSeam:
 
     # -- contacts: physics side writes, bus side reads -----------------------------------
     def publish_contacts(self, state: ContactState) -> None:
+        """Physics side: the feet (unchanged since the last publication: nothing to write,
+        the readers' copies stand)."""
+        if state == self._contacts_published:
+            return
+        self._contacts_published = state
         values = np.zeros(1 + MAX_FEET)
         values[0] = state.mask
         n = min(len(state.touchdowns), MAX_FEET)

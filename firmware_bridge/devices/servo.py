@@ -90,6 +90,11 @@ class ServoDevice(Device):
         self._fresh = 0
         self._moving_addr = spec.item("Moving").address
         self._watchdog_addr = spec.item("Bus Watchdog").address
+        self._torque_addr = spec.item("Torque Enable").address
+        # one-byte Bus Watchdog (signed: 1..127 read as themselves) and Torque Enable:
+        # ``tick`` reads them as bytes (it runs for every servo at every bus service)
+        self._tick_bytes = (spec.item("Bus Watchdog").size == 1
+                            and spec.item("Torque Enable").size == 1)
         self._opmode_addr = spec.item("Operating Mode").address
         self._moving_status_addr = spec.item("Moving Status").address
         self._power_on_goals()
@@ -358,8 +363,12 @@ class ServoDevice(Device):
         t = self.table
         if not t.mem[self._watchdog_addr]:
             return                      # disabled: the common case, checked cheaply
-        wd = t.get("Bus Watchdog")
-        if not 1 <= wd <= 127 or t.get("Torque Enable") != 1:
+        if self._tick_bytes:
+            wd = t.mem[self._watchdog_addr]
+            on = t.mem[self._torque_addr]
+        else:
+            wd, on = t.get("Bus Watchdog"), t.get("Torque Enable")
+        if not 1 <= wd <= 127 or on != 1:
             return
         if now - self.last_packet_time <= wd * 0.02:
             return
