@@ -53,6 +53,7 @@ class FootContacts:
         self.penetration = 0.0                    # m, deepest robot-terrain contact now
         self.max_penetration = 0.0                # m, deepest since start
         self._mask = 0
+        self._state: ContactState | None = None     # state(), until the mask changes
 
     def sample(self) -> None:
         """Read the contacts once and update forces, mask, touchdowns, penetration."""
@@ -76,6 +77,8 @@ class FootContacts:
                 mask |= 1 << k
                 if not old >> k & 1:
                     self.touchdowns[k] += 1
+        if mask != old:
+            self._state = None          # touchdowns only move with the mask
         self._mask = mask
         self.forces = np.array(forces)
         self.penetration = pen
@@ -89,4 +92,6 @@ class FootContacts:
 
     def state(self) -> ContactState:
         """The hub's view: contact mask (bit k = foot k) and touchdown counters."""
-        return ContactState(mask=self._mask, touchdowns=tuple(self.touchdowns))
+        if self._state is None:
+            self._state = ContactState(mask=self._mask, touchdowns=tuple(self.touchdowns))
+        return self._state

@@ -105,6 +105,19 @@ def unpack_command(values, previous: ServoCommand | None = None,
     return cmd
 
 
+_FLAGS: dict[tuple[type, int], object] = {}
+
+
+def _flag(cls, value: int):
+    """``cls(value)`` for the seam's status flags, looked up once per value (a bus read
+    builds a state a servo an update)."""
+    try:
+        return _FLAGS[cls, value]
+    except KeyError:
+        f = _FLAGS[cls, value] = cls(value)
+        return f
+
+
 def _shm_dir() -> str:
     return "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) \
         else tempfile.gettempdir()
@@ -255,8 +268,8 @@ class SharedSeam:
             st = self._state_objs[slot] = ServoState(
                 present_position=c[0][slot], present_velocity=c[1][slot],
                 present_current=c[2][slot], present_pwm=c[3][slot], moving=bool(c[4][slot]),
-                moving_status=MovingStatus(int(c[5][slot])), input_voltage=c[6][slot],
-                temperature=c[7][slot], hardware_error=HardwareError(int(c[8][slot])),
+                moving_status=_flag(MovingStatus, int(c[5][slot])), input_voltage=c[6][slot],
+                temperature=c[7][slot], hardware_error=_flag(HardwareError, int(c[8][slot])),
                 torque_enabled=bool(c[9][slot]), position_trajectory=c[10][slot],
                 velocity_trajectory=c[11][slot])
         return st
@@ -302,7 +315,7 @@ class SharedSeam:
     def publish_contacts(self, state: ContactState) -> None:
         """Physics side: the feet (unchanged since the last publication: nothing to write,
         the readers' copies stand)."""
-        if state == self._contacts_published:
+        if state is self._contacts_published or state == self._contacts_published:
             return
         self._contacts_published = state
         values = np.zeros(1 + MAX_FEET)

@@ -281,32 +281,35 @@ class ServoDevice(Device):
         fresh = self._fresh
         if fresh == self._all_fresh:
             return
-        # The bits of the items in [lo, hi), cached per range (a sync read asks for the
-        # same range every time): when they are all fresh there is nothing to convert.
+        # The bits of the items in [lo, hi) and those items, cached per range (a sync
+        # read asks for the same range every time): when they are all fresh there is
+        # nothing to convert.
         try:
-            need = self._range_bits[lo, hi]
+            need, items = self._range_items[lo, hi]
         except AttributeError:
-            self._range_bits = {}
+            self._range_items = {}
             need = None
         except KeyError:
             need = None
         if need is None:
-            need = 0
+            need, items = 0, []
             for k, slot in enumerate(self._measured_slots):
                 if slot[1] < hi and slot[2] > lo:
                     need |= 1 << k
+                    items.append((k, slot))
             k = len(self._measured_slots)
             if lo <= self._moving_addr < hi:
                 need |= 1 << k
             if lo <= self._moving_status_addr < hi:
                 need |= 1 << (k + 1)
-            if len(self._range_bits) < 256:
-                self._range_bits[lo, hi] = need
+            items = tuple(items)
+            if len(self._range_items) < 256:
+                self._range_items[lo, hi] = need, items
         if fresh & need == need:
             return
         mem = self.table.mem
-        for k, (field, a, e, signed, scale, vlo, vhi, turns) in enumerate(self._measured_slots):
-            if fresh >> k & 1 or a >= hi or e <= lo:
+        for k, (field, a, e, signed, scale, vlo, vhi, turns) in items:
+            if fresh >> k & 1:
                 continue
             v = int(round(getattr(st, field) / scale))
             if turns:
