@@ -57,7 +57,7 @@ class Quantiles:
                              np.int32)
             grown[:self._counts.size] = self._counts
             self._counts = grown
-        np.add.at(self._counts, idx, 1)
+        self._counts[:top] += np.bincount(idx, minlength=top).astype(np.int32)
 
     def count_over(self, t: float) -> int:
         """How many values were greater than ``t``, exactly; ``t`` must be one of the
