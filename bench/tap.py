@@ -43,7 +43,7 @@ from firmware_bridge.decode import Decoder, Transaction, table_items
 from firmware_bridge.errors import MerbenchError
 from firmware_bridge.protocol import BROADCAST_ID, Instruction, encode_instruction
 from firmware_bridge.tap import PortError, Tap, safe_stop_packets
-from firmware_bridge.timing import realtime_scheduling, set_timer_slack
+from firmware_bridge.timing import set_timer_slack
 
 from .firmware_process import FirmwareProcess, describe_exit
 from .robot import load_robot
@@ -127,6 +127,7 @@ class TapRun:
         self.twin = None
         self.natnet = None
         self.start_error: MerbenchError | None = None
+        self.dropped_said = False
 
     # -- set-up -------------------------------------------------------------------------
     def execute(self) -> dict[str, Any]:
@@ -201,12 +202,13 @@ class TapRun:
                 self._start_natnet()
             # the tap's forwarding thread runs at real-time priority where permitted: on a
             # loaded machine a normal thread waits milliseconds to run, and every reply with
-            # it. This thread (the bookkeeping: the 100 Hz rows, the twin's feed) runs one
-            # below it, so it keeps its rate but never delays a byte; the children (the
-            # firmware, the twin) start normal (SCHED_RESET_ON_FORK)
-            self.scheduler = tap.scheduler
-            if cfg.rt_priority > 1:
-                realtime_scheduling(cfg.rt_priority - 1)
+            # it. This thread (the bookkeeping: capture, decoding, the rows, the twin's feed)
+            # stays normal: every pty hop is finished by a kernel worker of normal priority,
+            # and this thread's bursts at real-time priority kept them off its CPU (0.2-0.8
+            # ms every wake-up: the tail of every pty on the machine, docs/real-robot.md).
+            # Its files do not depend on when it runs (the rows are due at the traffic's
+            # stamps); the ring holds a minute of a full bus while it waits
+            self.scheduler = f"{tap.scheduler}, bookkeeping normal"
             set_timer_slack()
             if "not permitted" in self.scheduler:
                 rd.events.emit("realtime_priority_unavailable", requested=cfg.rt_priority)
@@ -263,15 +265,27 @@ class TapRun:
         self.stop_reason = "interrupted"
 
     def _record(self, t: float, direction: Direction, data: bytes) -> None:
+        self._rows(t - self.t0)         # the rows due before this chunk, without it
         self.capture.write(BusEvent(t, direction, data))
         self.monitor.feed(t, direction, data)
         if self.twin is not None and direction is Direction.HOST:
             self.twin.send(t - self.t0, data)
 
+    def _say_dropped(self) -> None:
+        """Once: the bookkeeping fell a ring behind and the record lost bytes (the
+        forwarding did not)."""
+        if self.tap.dropped_bytes and not self.dropped_said:
+            self.dropped_said = True
+            self.rd.events.emit("capture_overflow", dropped_bytes=self.tap.dropped_bytes)
+
+    def _rows(self, t: float) -> None:
+        self.servos.record(t)
+        self.contacts.record(t)
+
     def _until(self) -> bool:
         t = time.monotonic() - self.t0
-        self.servos.record(t, None)
-        self.contacts.record(t, None)
+        self._rows(self.tap.taken_at - self.t0)     # every chunk stamped before is fed
+        self._say_dropped()
         self.capture.flush()
         if self.twin is not None:
             self.twin.tick(t)
@@ -356,7 +370,12 @@ class TapRun:
 
     def _finish(self, fw_code: int | None) -> dict[str, Any]:
         cfg, rd, m = self.cfg, self.rd, self.monitor
+        try:
+            self.tap.pump()
+        except PortError:       # already said (port_lost)
+            pass
         self.tap.drain(self._record)
+        self._say_dropped()
         m.finish()
         if self.decode is not None:
             self.decode.flush()
@@ -368,6 +387,7 @@ class TapRun:
             except Exception as e:   # a failing recorder does not fail the run
                 mocap = {"error": f"{type(e).__name__}: {e}"}
         t_end = time.monotonic() - self.t0
+        self._rows(t_end)
         self.capture.close()
         if self.cfg.progress and not cfg.decode and sys.stderr.isatty():
             print(file=sys.stderr)
@@ -401,6 +421,7 @@ class TapRun:
                     "crc_errors": m.counts.get("crc_error", 0),
                     "hardware_errors": m.counts.get("hardware_error", 0),
                     "status_errors": m.counts.get("status_error", 0),
+                    "capture_dropped_bytes": self.tap.dropped_bytes,
                     "ids_seen": sorted(m.seen)},
             "safe_stop": getattr(self, "safe", None) if cfg.safe_stop else "off",
             "scheduler": getattr(self, "scheduler", "normal"),

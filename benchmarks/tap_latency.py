@@ -13,14 +13,22 @@ written at one end and timed until its last byte is read at the other, on three 
   priority: the same two hops as through the tap, so the difference is what the tap
   itself adds;
 - **tap**: ``merbench tap`` (a child process, as a lab runs it, recording its run
-  directory) from its pty to a second pty standing for the adapter.
+  directory) from its pty to a second pty standing for the adapter;
+- **tap-fifo** (with ``--compare-fifo-bookkeeping``): a second tap whose bookkeeping
+  thread this script puts at SCHED_FIFO one below the forwarding, the tap's former
+  placement. Its bursts hold a CPU against the kernel's pty workers, so it slows every
+  path of the run, the floor too: compare within that run only.
 
-The three are sampled in turn, one packet each (in a rotating order), so the machine's
-load falls on all of them alike; this script measures at SCHED_FIFO above the forwarders
-(``--rt-priority``), as otherwise its own wake-ups on a loaded machine are most of every
-p99. ``--repeats`` runs of ``--samples`` samples; printed per run and as the median over
-runs, with the load average. The added latency is the tap's p50 (p99) less
-the relay's in the same run. Nothing is asserted (docs/real-robot.md has the figures).
+The paths are sampled in turn, one packet each way (in a rotating order), so the
+machine's load falls on all of them alike; each round is a request then its reply then
+a 1 ms pause, as a firmware's tick. This script measures at SCHED_FIFO above the
+forwarders (``--rt-priority``), as otherwise its own wake-ups on a loaded machine are
+most of every p99. For each tap it also notes whether the tap's bookkeeping thread ran
+during each sample (its run time in ``/proc/PID/task/PID/schedstat`` moved), which says
+how much of the tail is the bookkeeping's. ``--repeats`` runs of ``--samples`` samples;
+printed per run and as the median over runs, with the load average, then one verdict
+line per direction. The added latency is the tap's p50 (p99) less the relay's in the
+same run. Nothing is asserted (docs/real-robot.md has the figures).
 
     nice -n 10 python benchmarks/tap_latency.py [--samples 3000] [--repeats 5]
 """
@@ -40,6 +48,7 @@ import tty
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -49,9 +58,9 @@ from firmware_bridge.timing import realtime_scheduling  # noqa: E402
 
 REQUEST = encode_instruction(1, Instruction.READ, bytes([132, 0, 4, 0]))
 REPLY = encode_status(1, 0, (2048).to_bytes(4, "little"))
-PATHS = ("direct", "relay", "tap")
 DIRECTIONS = ("host->device", "device->host")
 PRIORITY = 50           # the tap's default (merbench tap --rt-priority)
+TARGET_MS = 0.1         # the tap's added p99 each way, over the floor
 
 
 def one_way(write_fd: int, read_fd: int, data: bytes) -> float:
@@ -83,11 +92,11 @@ def set_baud(fd: int, baud=termios.B1000000) -> None:
     termios.tcsetattr(fd, termios.TCSANOW, attrs)
 
 
-def start_tap(far_path: str, tmp: Path) -> tuple[subprocess.Popen, int]:
-    link = tmp / "ttyTAP"
+def start_tap(far_path: str, tmp: Path, name: str) -> tuple[subprocess.Popen, int]:
+    link = tmp / f"tty{name}"
     tap = subprocess.Popen([sys.executable, "-m", "bench.cli", "tap", "--port", far_path,
                             "--link", str(link), "--no-safe-stop", "--quiet",
-                            "--rt-priority", str(PRIORITY), "--out", str(tmp / "run")],
+                            "--rt-priority", str(PRIORITY), "--out", str(tmp / name)],
                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     for line in tap.stdout:
         if line.startswith("waiting for a firmware"):
@@ -117,16 +126,37 @@ def start_relay(host: int, real: int, slave: int) -> tuple[subprocess.Popen, str
     return p, p.stdout.readline().strip()
 
 
-def sample(ends: dict[str, tuple[int, int]], n: int, out: dict) -> None:
+class RunTime:
+    """A thread's run time so far, ns (``/proc/PID/task/TID/schedstat``)."""
+
+    def __init__(self, pid: int, tid: int):
+        self.path = f"/proc/{pid}/task/{tid}/schedstat"
+
+    def __call__(self) -> int:
+        with open(self.path) as f:
+            return int(f.read().split()[0])
+
+
+def sample(ends: dict[str, tuple[int, int]], n: int, out: dict, ran: dict, clocks: dict) -> None:
     """``n`` rounds of one packet each way on every path, in turn (the order rotating,
-    so no path always follows the same one)."""
+    so no path always follows the same one); ``ran[path][direction]`` gets whether the
+    path's bookkeeping thread (``clocks``) ran during each sample."""
     paths = list(ends)
     for k in range(n):
-        for path in paths[k % 3:] + paths[:k % 3]:
+        for path in paths[k % len(paths):] + paths[:k % len(paths)]:
             host, dev = ends[path]
-            out[path]["host->device"].append(one_way(host, dev, REQUEST))
-            out[path]["device->host"].append(one_way(dev, host, REPLY))
+            clock = clocks.get(path)
+            for d, (w, r, data) in zip(DIRECTIONS, ((host, dev, REQUEST), (dev, host, REPLY))):
+                before = clock() if clock else 0
+                out[path][d].append(one_way(w, r, data))
+                if clock:
+                    ran[path][d].append(clock() != before)
         time.sleep(0.001)
+
+
+def bookkeeping_fifo(tap: subprocess.Popen, priority: int) -> None:
+    """Put the tap's bookkeeping (its main thread) at SCHED_FIFO ``priority``."""
+    os.sched_setscheduler(tap.pid, os.SCHED_FIFO, os.sched_param(priority))
 
 
 def main() -> int:
@@ -136,6 +166,9 @@ def main() -> int:
     ap.add_argument("--rt-priority", type=int, default=PRIORITY + 10,
                     help="this script's own SCHED_FIFO priority when permitted (0: normal), "
                          "so its wake-ups do not swamp the figures (default %(default)s)")
+    ap.add_argument("--compare-fifo-bookkeeping", action="store_true",
+                    help="also a tap whose bookkeeping runs at SCHED_FIFO (the former "
+                         "placement); it slows every path of the run, the floor too")
     args = ap.parse_args()
     if args.samples < 100 or args.repeats < 1:
         print("error: --samples must be at least 100 and --repeats at least 1", file=sys.stderr)
@@ -146,60 +179,92 @@ def main() -> int:
     rf_m, rf_s = raw_pty()                      # ... relayed to rf_s, the servos on rf_m
     set_baud(r_s)
     relay, relay_fifo = start_relay(r_m, rf_s, r_s)
-    t_m, t_s = raw_pty()                        # tap: the servos on t_m
+    taps = ["tap"] + (["tap-fifo"] if args.compare_fifo_bookkeeping else [])
+    paths = ["direct", "relay", *taps]
+    ends = {"direct": (d_s, d_m), "relay": (r_s, rf_m)}
+    procs, clocks, schedulers = {}, {}, {}
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
-        tap, fw = start_tap(os.ttyname(t_s), Path(tmp))
         try:
-            ends = {"direct": (d_s, d_m), "relay": (r_s, rf_m), "tap": (fw, t_m)}
-            warm = {p: {d: [] for d in DIRECTIONS} for p in PATHS}
-            sample(ends, 50, warm)
-            for k in range(args.repeats):
-                got = {p: {d: [] for d in DIRECTIONS} for p in PATHS}
+            for name in taps:
+                t_m, t_s = raw_pty()            # the tap's servos on t_m
+                procs[name], fw = start_tap(os.ttyname(t_s), Path(tmp), name)
+                ends[name] = (fw, t_m)
+                clocks[name] = RunTime(procs[name].pid, procs[name].pid)
+                if name == "tap-fifo":
+                    bookkeeping_fifo(procs[name], PRIORITY - 1)
+            warm = {p: {d: [] for d in DIRECTIONS} for p in paths}
+            sample(ends, 50, warm, {p: {d: [] for d in DIRECTIONS} for p in paths}, clocks)
+            for k in tqdm(range(args.repeats), desc="runs", unit="run", file=sys.stderr):
+                got = {p: {d: [] for d in DIRECTIONS} for p in paths}
+                ran = {p: {d: [] for d in DIRECTIONS} for p in paths}
                 load0 = os.getloadavg()[0]
-                sample(ends, args.samples, got)
-                runs.append((got, (load0 + os.getloadavg()[0]) / 2))
-            os.close(fw)
+                sample(ends, args.samples, got, ran, clocks)
+                runs.append((got, ran, (load0 + os.getloadavg()[0]) / 2))
+            for name in taps:
+                os.close(ends[name][0])
         finally:
-            tap.send_signal(2)
-            tap.communicate(timeout=60)
+            for tap in procs.values():
+                tap.send_signal(2)
+            for tap in procs.values():
+                tap.communicate(timeout=60)
             relay.stdin.close()
             relay.wait(timeout=10)
-        try:
-            summary = json.loads((Path(tmp) / "run" / "summary.json").read_text())
-            scheduler = summary["scheduler"]
-        except (OSError, ValueError, KeyError):
-            scheduler = "unknown"
+        for name in taps:
+            try:
+                summary = json.loads((Path(tmp) / name / "summary.json").read_text())
+                schedulers[name] = summary["scheduler"]
+            except (OSError, ValueError, KeyError):
+                schedulers[name] = "unknown"
+    if "tap-fifo" in schedulers:
+        schedulers["tap-fifo"] += f" (bookkeeping then put at SCHED_FIFO {PRIORITY - 1})"
     print(f"{args.samples} samples per path and direction, {args.repeats} runs; "
-          f"{os.cpu_count()} CPUs; the tap's forwarding ran at {scheduler}, the floor's "
-          f"relay at {relay_fifo}, the measuring end at {measurer}")
-    figures = []        # [run][direction] -> {path p50/p99}
-    for k, (got, load) in enumerate(runs):
-        row = {}
-        for d in DIRECTIONS:
-            row[d] = {p: np.percentile(np.asarray(got[p][d]), [50, 99]) * 1e3 for p in PATHS}
+          f"{os.cpu_count()} CPUs; the floor's relay at {relay_fifo}, the measuring end at "
+          f"{measurer}; " + "; ".join(f"{n}: {v}" for n, v in schedulers.items()))
+    figures = []        # [run] -> ({direction: {path: [p50, p99]}}, load)
+    for got, ran, load in runs:
+        row = {d: {p: np.percentile(np.asarray(got[p][d]), [50, 99]) * 1e3 for p in paths}
+               for d in DIRECTIONS}
         figures.append((row, load))
-    head = (f"{'':<14}" + "".join(f" {p + ' p50':>11} {p + ' p99':>11}" for p in PATHS)
-            + f" {'added p50':>10} {'added p99':>10}   (ms; added: tap - relay)")
+    head = (f"{'':<14}" + "".join(f" {p + ' p50':>13} {p + ' p99':>13}" for p in paths)
+            + "".join(f" {'+' + t + ' p50':>13} {'+' + t + ' p99':>13}" for t in taps)
+            + "   (ms; +: less the relay)")
 
     def line(label: str, f: dict) -> str:
-        added = f["tap"] - f["relay"]
-        return (f"{label:<14}" + "".join(f" {f[p][0]:11.3f} {f[p][1]:11.3f}" for p in PATHS)
-                + f" {added[0]:10.3f} {added[1]:10.3f}")
+        return (f"{label:<14}" + "".join(f" {f[p][0]:13.3f} {f[p][1]:13.3f}" for p in paths)
+                + "".join(f" {f[t][0] - f['relay'][0]:13.3f} {f[t][1] - f['relay'][1]:13.3f}"
+                          for t in taps))
 
     for k, (row, load) in enumerate(figures):
         print(f"\nrun {k + 1}, load average {load:.1f}")
         print(head)
         for d in DIRECTIONS:
             print(line(d, row[d]))
-    print(f"\nmedian of {len(figures)} runs, load average "
-          f"{np.median([l for _, l in figures]):.1f} (runs {min(l for _, l in figures):.1f}"
-          f" to {max(l for _, l in figures):.1f})")
+    loads = [load for _, load in figures]
+    print(f"\nmedian of {len(figures)} runs, load average {np.median(loads):.1f} "
+          f"(runs {min(loads):.1f} to {max(loads):.1f})")
     print(head)
+    added = {}
     for d in DIRECTIONS:
-        med = {p: np.median([row[d][p] for row, _ in figures], axis=0) for p in PATHS}
-        added = np.median([row[d]["tap"] - row[d]["relay"] for row, _ in figures], axis=0)
-        print(line(d, med) + f"   median of the runs' added: {added[0]:.3f} / {added[1]:.3f}")
+        print(line(d, {p: np.median([row[d][p] for row, _ in figures], axis=0) for p in paths}))
+        for t in taps:
+            added[t, d] = np.median([row[d][t] - row[d]["relay"] for row, _ in figures], axis=0)
+    print("\nthe bookkeeping thread ran during (all runs' samples):")
+    for t in taps:
+        for d in DIRECTIONS:
+            lat = np.concatenate([runs[k][0][t][d] for k in range(len(runs))])
+            ran = np.concatenate([runs[k][1][t][d] for k in range(len(runs))]).astype(bool)
+            slow = lat >= np.percentile(lat, 99)
+            print(f"  {t:<9} {d}: {ran.mean() * 100:5.1f} % of the samples, "
+                  f"{ran[slow].mean() * 100:5.1f} % of the slowest 1 %")
+    print()
+    for t in taps:
+        for d in DIRECTIONS:
+            p50, p99 = added[t, d]
+            verdict = "MET" if p99 < TARGET_MS else "NOT MET"
+            print(f"VERDICT {t} {d}: adds p50 {p50:+.3f} ms, p99 {p99:+.3f} ms over the relay "
+                  f"floor (median of {len(figures)} runs' differences): target p99 under "
+                  f"{TARGET_MS} ms {verdict}")
     return 0
 
 

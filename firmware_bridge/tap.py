@@ -11,7 +11,9 @@ Nothing waits behind bookkeeping: the forwarding is a native thread of its own
 (``relay.Relay``: ``poll()`` on both sides, one ``read()`` and one ``write()`` a chunk,
 no GIL, SCHED_FIFO where permitted), which stamps each chunk into a ring; ``serve()``
 hands the chunks to the caller's ``record`` (capture, decoding, the twin) every
-``IDLE_S``, at whatever pace that takes.
+``IDLE_S``, at whatever pace that takes. The caller's thread should not be real-time:
+every pty hop is finished by one of the kernel's normal-priority workers, and a
+real-time thread doing bookkeeping keeps them off its CPU (docs/real-robot.md).
 
 Failures of the real port are ``PortError`` with a ``cause``: ``"missing"`` (no such
 device), ``"busy"`` (another program holds it: the tap opens it exclusively, as the
@@ -36,6 +38,7 @@ from .relay import Relay
 from .transports.pty import PtyTransport
 
 IDLE_S = 0.005                 # how often the chunks forwarded are handed on, s
+TAKE_MARGIN_S = 0.02           # longer than the relay's write of one chunk takes, s
 
 
 class PortError(TransportError):
@@ -101,6 +104,8 @@ class Tap:
         self._initial_baud = baud
         self.bytes = {Direction.HOST: 0, Direction.DEVICE: 0}
         self.queue: deque[tuple[float, Direction, bytes]] = deque()
+        self.taken_at = time.monotonic()    # every chunk stamped before this is queued
+        self.dropped_bytes = 0              # forwarded but lost to the record (a full ring)
         self._closed = False
         try:
             self.relay = Relay(self.pty.fileno(), self.real.fileno(), self.pty.slave_fd,
@@ -127,17 +132,22 @@ class Tap:
     def pump(self) -> bool:
         """Queue what the relay forwarded since the last call, and raise its failure.
         Returns whether anything came."""
+        # the relay stamps a chunk before writing it on and puts it in the ring after:
+        # a chunk stamped up to a write's duration before this may come next time
+        taken = time.monotonic() - TAKE_MARGIN_S
         chunks = self.relay.take()
         for t, d, data in chunks:
             direction = Direction.HOST if d == 0 else Direction.DEVICE
             self.queue.append((t, direction, data))
             self.bytes[direction] += len(data)
+        s = self.relay.state()
+        self.dropped_bytes = s.dropped_bytes
+        self.taken_at = max(self.taken_at, taken)
         if not chunks:
-            self._check()
+            self._check(s)
         return bool(chunks)
 
-    def _check(self) -> None:
-        s = self.relay.state()
+    def _check(self, s) -> None:
         if s.error is None:
             return
         why = os.strerror(s.errno) if s.errno else ""

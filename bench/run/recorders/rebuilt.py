@@ -4,7 +4,11 @@ Same files, same columns and same rates as a simulated run's (``servos``, ``cont
 but the values come from a ``firmware_bridge.bus_monitor.BusMonitor`` following the
 tapped traffic: goals from what the firmware wrote, present position, velocity and
 current from the devices' read replies (the last value each reported; an empty cell
-until it has reported one), the contact mask from the hub's replies. Angles are joint
+until it has reported one), the contact mask from the hub's replies. Every row due is
+written, at its own due time, with the state the traffic stamped before it had built
+(``record(t)``: the rows due up to ``t``), so the rows do not depend on when the tap's
+bookkeeping gets the CPU (it runs at normal priority, behind the forwarding and the
+kernel's pty workers). Angles are joint
 angles as in a simulated run: the register value, less Homing Offset, reversed by Drive
 Mode's direction bit, less the joint's zero, times its direction (docs/contracts.md).
 """
@@ -15,7 +19,7 @@ import math
 
 import numpy as np
 
-from .base import Recorder, Schedule, read_back
+from .base import Recorder, read_back
 from .contacts import NAME as CONTACTS, RATE_HZ as CONTACTS_HZ, columns as contact_columns
 from .servos import NAME as SERVOS, RATE_HZ as SERVOS_HZ, columns as servo_columns
 
@@ -37,7 +41,7 @@ class RebuiltServoRecorder(Recorder):
         self.zero = [e.zero * TWO_PI / COUNTS_PER_REV for e in entries]
         self.dir = [float(e.direction) for e in entries]
         self.log = rd.csv(SERVOS, servo_columns(self.joints))
-        self.schedule = Schedule(SERVOS_HZ)
+        self.rows = RowClock(SERVOS_HZ)
 
     def _joint(self, k: int, name: str, raw: int | None) -> float:
         """Position register ``raw`` of servo k -> joint angle, rad (NaN for None)."""
@@ -65,14 +69,17 @@ class RebuiltServoRecorder(Recorder):
             cur.append(math.nan if c is None else m.to_si(i, "Present Current", c))
         return goal, present, vel, cur
 
-    def record(self, t: float, wall: float) -> None:
-        if not self.schedule.due(t):
+    def record(self, t: float, wall: float = None) -> None:
+        """Write the rows due up to ``t`` s (each with the monitor's state now)."""
+        n = self.rows.due(t)
+        if not n:
             return
         goal, present, vel, cur = self.row()
-        out = [f"{t:.6f}"]
+        cells = []
         for g, p, v, c in zip(goal, present, vel, cur):
-            out += [_cell(g, 5), _cell(p, 5), _cell(v, 4), _cell(c, 4)]
-        self.log.write(out)
+            cells += [_cell(g, 5), _cell(p, 5), _cell(v, 4), _cell(c, 4)]
+        for row_t in self.rows.take(n):
+            self.log.write([f"{row_t:.6f}", *cells])
 
     def goals(self) -> tuple[np.ndarray, np.ndarray]:
         """(sample times (n,) s, the first joint's goal (n,) rad; NaN before the firmware
@@ -97,17 +104,20 @@ class RebuiltContactRecorder(Recorder):
         self.feet = [f.foot for f in feet]
         self.bits = [f.hub_bit for f in feet]
         self.log = rd.csv(CONTACTS, contact_columns(self.feet))
-        self.schedule = Schedule(CONTACTS_HZ)
+        self.rows = RowClock(CONTACTS_HZ)
 
-    def record(self, t: float, wall: float) -> None:
-        if not self.schedule.due(t):
+    def record(self, t: float, wall: float = None) -> None:
+        """Write the rows due up to ``t`` s (each with the hub's mask as reported now)."""
+        n = self.rows.due(t)
+        if not n:
             return
         mask = self.monitor.reported(self.hub, "Contact Mask")
         if mask is None:
-            self.log.write([f"{t:.6f}", "", *([""] * len(self.feet))])
-            return
-        c = [bool(mask >> b & 1) for b in self.bits]
-        self.log.write([f"{t:.6f}", mask, *(int(v) for v in c)])
+            cells = ["", *([""] * len(self.feet))]
+        else:
+            cells = [mask, *(int(bool(mask >> b & 1)) for b in self.bits)]
+        for row_t in self.rows.take(n):
+            self.log.write([f"{row_t:.6f}", *cells])
 
     def matrix(self) -> tuple[np.ndarray, np.ndarray]:
         """(sample times (n,) s, contacts (n, feet) bool) of the rows the hub reported
@@ -117,6 +127,25 @@ class RebuiltContactRecorder(Recorder):
         a = read_back(self.log, self.feet)
         m = a[~np.isnan(a).any(axis=1)] > 0.5
         return np.arange(len(m)) / CONTACTS_HZ, m
+
+
+class RowClock:
+    """Rows due at ``k / rate_hz`` s, k = 0, 1, ...: every one is written (unlike a
+    simulated run's ``Schedule``, which drops the samples a slow caller missed)."""
+
+    def __init__(self, rate_hz: float):
+        self.rate_hz = float(rate_hz)
+        self.k = 0                  # the next row's index
+
+    def due(self, t: float) -> int:
+        """How many rows are due up to ``t`` s and not yet written."""
+        return max(0, math.floor(t * self.rate_hz + 1e-6) + 1 - self.k)
+
+    def take(self, n: int) -> list[float]:
+        """The next ``n`` rows' times, s (marked written)."""
+        times = [(self.k + j) / self.rate_hz for j in range(n)]
+        self.k += n
+        return times
 
 
 def _cell(v: float, digits: int) -> str:
