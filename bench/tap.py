@@ -43,7 +43,7 @@ from firmware_bridge.decode import Decoder, Transaction, table_items
 from firmware_bridge.errors import MerbenchError
 from firmware_bridge.protocol import BROADCAST_ID, Instruction, encode_instruction
 from firmware_bridge.tap import PortError, Tap, safe_stop_packets
-from firmware_bridge.timing import set_timer_slack
+from firmware_bridge.timing import set_timer_slack, short_slice
 
 from .firmware_process import FirmwareProcess, describe_exit
 from .robot import load_robot
@@ -55,6 +55,7 @@ from .run_dir import RunDirectory
 SHUTDOWN_GRACE_S = 3.0      # SIGTERM to SIGKILL of the firmware, s
 SAFE_STOP_REPEAT = 2        # the torque-off packets are sent this many times
 CONFIRM_S = 0.5             # longest the confirming read waits for its replies, s
+BOOKKEEPING_SLICE_S = 1e-4  # the bookkeeping's fair-scheduler slice, s (the kernel's least)
 
 
 class TapFailure(MerbenchError):
@@ -206,8 +207,10 @@ class TapRun:
             # stays normal: every pty hop is finished by a kernel worker of normal priority,
             # and this thread's bursts at real-time priority kept them off its CPU (0.2-0.8
             # ms every wake-up: the tail of every pty on the machine, docs/real-robot.md).
-            # Its files do not depend on when it runs (the rows are due at the traffic's
-            # stamps); the ring holds a minute of a full bus while it waits
+            # With a short slice (taken once the children are started: they would inherit
+            # it) a waking worker preempts it within 0.1 ms. Its files do not depend on when
+            # it runs (the rows are due at the traffic's stamps); the ring holds a minute of
+            # a full bus while it waits
             self.scheduler = f"{tap.scheduler}, bookkeeping normal"
             set_timer_slack()
             if "not permitted" in self.scheduler:
@@ -217,6 +220,8 @@ class TapRun:
                                                 rd.file("firmware.log"))
                 self.firmware.start()
                 rd.events.emit("firmware_start", pid=self.firmware.pid, argv=self.firmware.argv)
+            if short_slice(BOOKKEEPING_SLICE_S):
+                self.scheduler += f" (slice {BOOKKEEPING_SLICE_S * 1e3:g} ms)"
             if self.on_ready:
                 self.on_ready(tap.firmware_port, rd.path)
             try:

@@ -152,6 +152,35 @@ def set_timer_slack(ns: int = 1000) -> bool:
         return False
 
 
+# sched_setattr(2)'s number where Python's os module lacks it (x86_64; the generic table)
+_SCHED_SETATTR = {"x86_64": 314, "aarch64": 274, "riscv64": 274}
+
+
+def short_slice(seconds: float = 1e-4) -> bool:
+    """Give this thread (SCHED_OTHER) a fair-scheduler slice of ``seconds``, so a
+    normal task woken on its CPU (a kernel worker finishing a pty write) preempts it
+    within that instead of the default slice (1.4 ms on 2 CPUs). Linux 6.12 and later
+    (``sched_attr.sched_runtime`` of a fair task, clamped to 0.1-100 ms); children and
+    threads started after inherit it. False where unavailable (the default stays)."""
+    import ctypes
+    import platform
+    import struct
+
+    number = _SCHED_SETATTR.get(platform.machine())
+    if number is None or not hasattr(os, "sched_getscheduler"):
+        return False
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            return False
+        # struct sched_attr, version 0: size, policy, flags, nice, priority, runtime,
+        # deadline, period
+        attr = struct.pack("=IIQiIQQQ", 48, os.SCHED_OTHER, 0, os.getpriority(
+            os.PRIO_PROCESS, 0), 0, int(seconds * 1e9), 0, 0)
+        return ctypes.CDLL(None, use_errno=True).syscall(number, 0, attr, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
 def realtime_scheduling(priority: int) -> str:
     """Put this process at SCHED_FIFO ``priority`` if asked and permitted; what it got.
     The policy is reset in children (``SCHED_RESET_ON_FORK``)."""

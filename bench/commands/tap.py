@@ -38,8 +38,8 @@ def register(subparsers) -> None:
     tap.add_argument("--out", metavar="DIR", default=None, help="write the run into exactly this directory")
     tap.add_argument("--no-plots", action="store_true", help="no sim_vs_real.png")
     tap.add_argument("--rt-priority", type=int, default=50, metavar="N",
-                     help="SCHED_FIFO priority of the tap while it forwards, when permitted "
-                          "(default 50; 0: normal scheduling)")
+                     help="SCHED_FIFO priority of the tap's forwarding thread, when permitted "
+                          "(default 50; 0: normal scheduling; its bookkeeping is always normal)")
     tap.add_argument("--natnet", metavar="ADDR", default=None,
                      help="record a Motive's NatNet stream (its command address HOST[:PORT], "
                           "port 1510 by default) as mocap.csv on the tap's clock")
