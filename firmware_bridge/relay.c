@@ -24,6 +24,7 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/mman.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -44,6 +45,7 @@ struct record {          /* one chunk in the ring, followed by its bytes */
 struct relay {
     int host_fd, real_fd, slave_fd, inject_fd;
     int record;                      /* 0: forward only (a latency floor) */
+    uint8_t *buf;                    /* the chunk being forwarded */
     uint8_t *ring;
     uint64_t cap;
     _Atomic uint64_t head, tail;     /* bytes written / taken, ever */
@@ -162,7 +164,7 @@ static int write_all(int fd, const uint8_t *p, size_t n, int drop_when_full) {
 
 static void *run(void *arg) {
     struct relay *r = arg;
-    uint8_t *buf = malloc(CHUNK);
+    uint8_t *buf = r->buf;
     if (r->priority > 0) {
         struct sched_param sp = {.sched_priority = r->priority};
         atomic_store(&r->got_fifo, pthread_setschedparam(pthread_self(), SCHED_FIFO, &sp) == 0);
@@ -223,9 +225,21 @@ static void *run(void *arg) {
             }
         }
     }
-    free(buf);
     atomic_store(&r->running, 0);
     return NULL;
+}
+
+/* Memory the thread writes, in RAM before it starts: a chunk that lands on a page never
+ * touched (the ring's first pass) or reclaimed since would wait for a page fault, and
+ * with it the bytes, milliseconds on a loaded machine. Locked where permitted, else at
+ * least touched once. */
+static void *resident(size_t n) {
+    void *p = malloc(n);
+    if (p) {
+        memset(p, 0, n);
+        mlock(p, n);
+    }
+    return p;
 }
 
 /* A relay (not started); NULL when out of memory. slave_fd < 0: no line following. */
@@ -240,8 +254,11 @@ struct relay *relay_new(int host_fd, int real_fd, int slave_fd, int inject_fd,
     r->inject_fd = inject_fd;
     r->record = record;
     r->cap = ring_bytes;
-    r->ring = record ? malloc(ring_bytes) : NULL;
-    if (record && !r->ring) {
+    r->buf = resident(CHUNK);
+    r->ring = record ? resident(ring_bytes) : NULL;
+    if (!r->buf || (record && !r->ring)) {
+        free(r->buf);
+        free(r->ring);
         free(r);
         return NULL;
     }
@@ -306,6 +323,10 @@ void relay_state(struct relay *r, int64_t *state) {
 
 void relay_free(struct relay *r) {
     if (r) {
+        if (r->ring)
+            munlock(r->ring, r->cap);
+        munlock(r->buf, CHUNK);
+        free(r->buf);
         free(r->ring);
         free(r);
     }
