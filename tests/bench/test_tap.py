@@ -479,9 +479,14 @@ def test_natnet_recorded_into_the_tap_run_on_its_clock(tmp_path):
     got = read_motive_csv(run / "mocap.csv")
     assert s["mocap"]["frames"] == len(got.frames) > 10 and s["mocap"]["lost"] == 0
     assert "natnet_connected" in [e["kind"] for e in events(run)]
-    # the tap's clock: the rows lie within the run, their steps at Motive's rate
+    # the tap's clock: the rows lie within the run, each at its Motive timestamp (frame
+    # k is stamped k / 120 s) plus one offset that only falls, by the arrival jitter (a
+    # loaded machine's sender that fell behind and caught up makes it fall for a while)
     assert 0 <= got.times[0] and got.times[-1] <= s["sim_time_s"]
-    assert np.median(np.diff(got.times)) == pytest.approx(1 / 120, abs=1e-6)
+    offset = got.times - got.frames / 120
+    assert np.all(np.diff(offset) <= 2e-6)          # times are written to the microsecond
+    assert offset[-1] == pytest.approx(s["mocap"]["clock_offset_s"], abs=1e-5)
+    assert s["mocap"]["rate_hz"] == pytest.approx(120, rel=1e-3)
     meta = json.loads((run / "meta.json").read_text())
     assert isinstance(meta["started_unix"], float)
     with FarBus() as far:
