@@ -23,9 +23,13 @@ The paths are sampled in turn, one packet each way (in a rotating order), so the
 machine's load falls on all of them alike; each round is a request then its reply then
 a 1 ms pause, as a firmware's tick. This script measures at SCHED_FIFO above the
 forwarders (``--rt-priority``), as otherwise its own wake-ups on a loaded machine are
-most of every p99. For each tap it also notes whether the tap's bookkeeping thread ran
-during each sample (its run time in ``/proc/PID/task/PID/schedstat`` moved), which says
-how much of the tail is the bookkeeping's. ``--repeats`` runs of ``--samples`` samples;
+most of every p99. With ``--watch-bookkeeping`` (implied by the comparison) it also notes
+for each tap whether the tap's bookkeeping thread ran during each sample (its run time in
+``/proc/PID/task/PID/schedstat`` moved), which says how much of the tail is the
+bookkeeping's; the reading, between samples, costs the watched paths a little (measured:
+opening the file each time added 1.2 ms to a tap's p99 at a load average of 12, reading
+it kept open 0.0-0.3 ms), so a verdict run leaves it off. ``--repeats`` runs of
+``--samples`` samples;
 printed per run and as the median over runs, with the load average, then one verdict
 line per direction. The added latency is the tap's p50 (p99) less the relay's in the
 same run. Nothing is asserted (docs/real-robot.md has the figures).
@@ -127,14 +131,16 @@ def start_relay(host: int, real: int, slave: int) -> tuple[subprocess.Popen, str
 
 
 class RunTime:
-    """A thread's run time so far, ns (``/proc/PID/task/TID/schedstat``)."""
+    """A thread's run time so far, ns (``/proc/PID/task/TID/schedstat``, kept open)."""
 
     def __init__(self, pid: int, tid: int):
-        self.path = f"/proc/{pid}/task/{tid}/schedstat"
+        self.fd = os.open(f"/proc/{pid}/task/{tid}/schedstat", os.O_RDONLY)
 
     def __call__(self) -> int:
-        with open(self.path) as f:
-            return int(f.read().split()[0])
+        return int(os.pread(self.fd, 256, 0).split()[0])
+
+    def close(self) -> None:
+        os.close(self.fd)
 
 
 def sample(ends: dict[str, tuple[int, int]], n: int, out: dict, ran: dict, clocks: dict) -> None:
@@ -169,7 +175,11 @@ def main() -> int:
     ap.add_argument("--compare-fifo-bookkeeping", action="store_true",
                     help="also a tap whose bookkeeping runs at SCHED_FIFO (the former "
                          "placement); it slows every path of the run, the floor too")
+    ap.add_argument("--watch-bookkeeping", action="store_true",
+                    help="note whether each tap's bookkeeping ran during each sample (costs "
+                         "the taps a little; implied by --compare-fifo-bookkeeping)")
     args = ap.parse_args()
+    watch = args.watch_bookkeeping or args.compare_fifo_bookkeeping
     if args.samples < 100 or args.repeats < 1:
         print("error: --samples must be at least 100 and --repeats at least 1", file=sys.stderr)
         return 2
@@ -190,7 +200,8 @@ def main() -> int:
                 t_m, t_s = raw_pty()            # the tap's servos on t_m
                 procs[name], fw = start_tap(os.ttyname(t_s), Path(tmp), name)
                 ends[name] = (fw, t_m)
-                clocks[name] = RunTime(procs[name].pid, procs[name].pid)
+                if watch:
+                    clocks[name] = RunTime(procs[name].pid, procs[name].pid)
                 if name == "tap-fifo":
                     bookkeeping_fifo(procs[name], PRIORITY - 1)
             warm = {p: {d: [] for d in DIRECTIONS} for p in paths}
@@ -203,6 +214,8 @@ def main() -> int:
                 runs.append((got, ran, (load0 + os.getloadavg()[0]) / 2))
             for name in taps:
                 os.close(ends[name][0])
+            for clock in clocks.values():
+                clock.close()
         finally:
             for tap in procs.values():
                 tap.send_signal(2)
@@ -249,8 +262,9 @@ def main() -> int:
         print(line(d, {p: np.median([row[d][p] for row, _ in figures], axis=0) for p in paths}))
         for t in taps:
             added[t, d] = np.median([row[d][t] - row[d]["relay"] for row, _ in figures], axis=0)
-    print("\nthe bookkeeping thread ran during (all runs' samples):")
-    for t in taps:
+    if watch:
+        print("\nthe bookkeeping thread ran during (all runs' samples):")
+    for t in (taps if watch else []):
         for d in DIRECTIONS:
             lat = np.concatenate([runs[k][0][t][d] for k in range(len(runs))])
             ran = np.concatenate([runs[k][1][t][d] for k in range(len(runs))]).astype(bool)
