@@ -90,6 +90,11 @@ class ServoDevice(Device):
         self._fresh = 0
         self._moving_addr = spec.item("Moving").address
         self._watchdog_addr = spec.item("Bus Watchdog").address
+        self._torque_addr = spec.item("Torque Enable").address
+        # one-byte Bus Watchdog (signed: 1..127 read as themselves) and Torque Enable:
+        # ``tick`` reads them as bytes (it runs for every servo at every bus service)
+        self._tick_bytes = (spec.item("Bus Watchdog").size == 1
+                            and spec.item("Torque Enable").size == 1)
         self._opmode_addr = spec.item("Operating Mode").address
         self._moving_status_addr = spec.item("Moving Status").address
         self._power_on_goals()
@@ -276,32 +281,35 @@ class ServoDevice(Device):
         fresh = self._fresh
         if fresh == self._all_fresh:
             return
-        # The bits of the items in [lo, hi), cached per range (a sync read asks for the
-        # same range every time): when they are all fresh there is nothing to convert.
+        # The bits of the items in [lo, hi) and those items, cached per range (a sync
+        # read asks for the same range every time): when they are all fresh there is
+        # nothing to convert.
         try:
-            need = self._range_bits[lo, hi]
+            need, items = self._range_items[lo, hi]
         except AttributeError:
-            self._range_bits = {}
+            self._range_items = {}
             need = None
         except KeyError:
             need = None
         if need is None:
-            need = 0
+            need, items = 0, []
             for k, slot in enumerate(self._measured_slots):
                 if slot[1] < hi and slot[2] > lo:
                     need |= 1 << k
+                    items.append((k, slot))
             k = len(self._measured_slots)
             if lo <= self._moving_addr < hi:
                 need |= 1 << k
             if lo <= self._moving_status_addr < hi:
                 need |= 1 << (k + 1)
-            if len(self._range_bits) < 256:
-                self._range_bits[lo, hi] = need
+            items = tuple(items)
+            if len(self._range_items) < 256:
+                self._range_items[lo, hi] = need, items
         if fresh & need == need:
             return
         mem = self.table.mem
-        for k, (field, a, e, signed, scale, vlo, vhi, turns) in enumerate(self._measured_slots):
-            if fresh >> k & 1 or a >= hi or e <= lo:
+        for k, (field, a, e, signed, scale, vlo, vhi, turns) in items:
+            if fresh >> k & 1:
                 continue
             v = int(round(getattr(st, field) / scale))
             if turns:
@@ -358,8 +366,12 @@ class ServoDevice(Device):
         t = self.table
         if not t.mem[self._watchdog_addr]:
             return                      # disabled: the common case, checked cheaply
-        wd = t.get("Bus Watchdog")
-        if not 1 <= wd <= 127 or t.get("Torque Enable") != 1:
+        if self._tick_bytes:
+            wd = t.mem[self._watchdog_addr]
+            on = t.mem[self._torque_addr]
+        else:
+            wd, on = t.get("Bus Watchdog"), t.get("Torque Enable")
+        if not 1 <= wd <= 127 or on != 1:
             return
         if now - self.last_packet_time <= wd * 0.02:
             return
