@@ -144,6 +144,8 @@ def soak(clock: str, sim_s: float, budget: float, every: float, out: Path) -> li
         wall = time.monotonic() - t0
         if lv is None:
             continue
+        if prev is not None and cpu < prev["cpu_s"]:
+            break   # a process of the tree has exited: the run is ending, not running
         row = {"clock": clock, "wall_s": round(wall, 1), "sim_s": lv[0], "rss_mib": round(rss, 1),
                "fds": fds, "shm": shm_segments(pids), "cpu_s": round(cpu, 2),
                "load1": round(os.getloadavg()[0], 2), "rtf": None, "cpu_per_sim": None}
