@@ -306,6 +306,7 @@ class ServoBank:
         self._temp = self._amb.copy()
         self._ovl_timer = z()
         self._hw = np.zeros(n, np.int64)
+        self._reboots = np.zeros(n, np.int64)    # each command's reboot_count, as applied
         self._latched = np.zeros(n, bool)
         self._count = 0
         # faults (bench.faults): torque cap kept, encoder offset (rad), supply / nominal
@@ -335,6 +336,7 @@ class ServoBank:
             self._latched[i] = False
             self._hw[i] = 0
             self._ovl_timer[i] = 0.0
+        self._reboots[i] = cmd.reboot_count
         mode = int(cmd.operating_mode)
         on = bool(cmd.torque_enabled) and not self._latched[i]
         was_on = bool(self._on[i])
@@ -680,7 +682,7 @@ class ServoBank:
         pwm = np.where(on, np.clip((T / self._b + v) / self._wi, -1.0, 1.0), 0.0)
         moving = (np.abs(v) > self._moving_thr) | active
         return (p, v, T / self._kt, pwm, moving, status, self._volt, self._temp, self._hw, on,
-                self._pref, self._vref)
+                self._pref, self._vref, self._reboots)
 
     def _snapshot(self) -> list:
         """``state_columns`` once per update and only when the bus asks: per servo a
@@ -700,7 +702,7 @@ class ServoBank:
                 moving_status=MovingStatus(snap[6][i]), input_voltage=snap[7][i],
                 temperature=snap[8][i], hardware_error=HardwareError(snap[9][i]),
                 torque_enabled=snap[10][i], position_trajectory=snap[11][i],
-                velocity_trajectory=snap[12][i])
+                velocity_trajectory=snap[12][i], reboot_count=int(snap[13][i]))
         return st
 
     def state_source(self, i: int):

@@ -124,6 +124,9 @@ class ServoState:
     torque_enabled: bool = False           # false once a shutdown error switched it off
     position_trajectory: float = 3.141592653589793  # rad, profile output
     velocity_trajectory: float = 0.0       # rad/s, profile output
+    # the command's reboot_count the physics had applied: a state measured before the
+    # servo's latest REBOOT reached the physics says so (its errors are not yet cleared)
+    reboot_count: int = 0
 
 
 @dataclass(frozen=True)

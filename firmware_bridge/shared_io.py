@@ -38,7 +38,7 @@ from .servo_io import (ContactState, HardwareError, MovingStatus, OperatingMode,
                        ServoGains, ServoState)
 
 MAGIC = 0x4D455253  # "MERS"
-LAYOUT_VERSION = 1
+LAYOUT_VERSION = 2   # 2: ServoState.reboot_count
 MAX_FEET = 32
 
 GAIN_FIELDS = tuple(f.name for f in fields(ServoGains))
@@ -271,7 +271,7 @@ class SharedSeam:
                 moving_status=_flag(MovingStatus, int(c[5][slot])), input_voltage=c[6][slot],
                 temperature=c[7][slot], hardware_error=_flag(HardwareError, int(c[8][slot])),
                 torque_enabled=bool(c[9][slot]), position_trajectory=c[10][slot],
-                velocity_trajectory=c[11][slot])
+                velocity_trajectory=c[11][slot], reboot_count=int(c[12][slot]))
         return st
 
     def _read_block(self, i: int, block: np.ndarray) -> tuple[float, np.ndarray] | None:

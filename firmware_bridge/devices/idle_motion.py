@@ -114,5 +114,5 @@ class IdleMotion:
             moving=abs(self.velocity) > cmd.moving_threshold or travelling,
             moving_status=status, input_voltage=input_voltage,
             torque_enabled=cmd.torque_enabled, position_trajectory=self.position,
-            velocity_trajectory=self.velocity)
+            velocity_trajectory=self.velocity, reboot_count=cmd.reboot_count)
         return self._state

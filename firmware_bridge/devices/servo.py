@@ -253,6 +253,10 @@ class ServoDevice(Device):
                 self._mirror_errors(st)
 
     def _mirror_errors(self, st: ServoState) -> None:
+        if st.reboot_count != self.reboot_count:
+            # measured before the physics applied this servo's latest REBOOT: its errors
+            # and torque-off are the ones the reboot cleared, not news
+            return
         t = self.table
         hw = int(st.hardware_error)
         if not hw and not t.mem[self._hwerr_addr]:

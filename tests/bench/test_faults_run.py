@@ -162,6 +162,28 @@ def test_the_reference_firmware_names_the_faults_walks_on_and_reboots(runs):
     assert "recovered by a retry" in log
 
 
+def test_the_rebooted_servo_tracks_its_goal_again(runs):
+    """After the firmware's REBOOT (instruction 0x08 to ID 3 in the capture) the latched
+    yaw servo is powered and follows the gait again, as a real one does."""
+    import pandas as pd
+
+    root, _ = runs
+    rd = root / "a"
+    reboot = None
+    for line in (rd / "bus_capture.jsonl").read_text().splitlines()[1:]:
+        e = json.loads(line)
+        b = e.get("x", "").split()
+        if e.get("d") == "host" and len(b) > 7 and b[4] == "03" and b[7] == "08":
+            reboot = e["t"]
+    assert reboot is not None and reboot < 3.6   # the run stops at 4 s
+    sv = pd.read_csv(rd / "servos.csv")
+    after = sv[(sv["sim_time"] > reboot + 0.2) & (sv["sim_time"] <= 4.0)]
+    assert len(after) >= 20
+    error = (after["yaw_2_goal"] - after["yaw_2_present"]).abs()
+    assert error.median() < 0.1, error.describe()          # limp, it lags by 0.3-1 rad
+    assert (after["yaw_2_current"] != 0).mean() > 0.9      # powered
+
+
 def test_told_to_stop_the_firmware_stops_with_every_torque_off(runs):
     root, codes = runs
     s = _summary(root / "stop")

@@ -93,6 +93,33 @@ def test_shutdown_mirrors_torque_and_error(xl):
     assert d.table.get("Torque Enable") == 0 and not d.command.torque_enabled
 
 
+def test_a_reboot_is_not_undone_by_a_state_the_physics_measured_before_it(xl):
+    """The physics learns of a REBOOT at its next update; until then it still reports
+    the latched error. A firmware that reboots and switches torque on at once (the
+    reference firmware does, within 2 ms) must keep its torque: only a state measured
+    after the reboot may latch it off again."""
+    d, _ = xl
+    d.write(64, b"\x01")
+    latched = ServoState(hardware_error=HardwareError.OVERLOAD, torque_enabled=False)
+    state = [latched]
+    d.state_source = lambda: state[0]
+    assert d.hardware_error() == HardwareError.OVERLOAD and d.table.get("Torque Enable") == 0
+    d.reboot()
+    assert d.write(64, b"\x01") == 0
+    # the same latched state again, from before the physics saw the reboot: no news
+    state[0] = ServoState(hardware_error=HardwareError.OVERLOAD, torque_enabled=False)
+    assert d.hardware_error() == HardwareError(0)
+    assert d.table.get("Torque Enable") == 1 and d.command.torque_enabled
+    # measured after the reboot, cleared and torque on: as it should be
+    state[0] = ServoState(torque_enabled=True, reboot_count=d.reboot_count)
+    assert d.hardware_error() == HardwareError(0) and d.command.torque_enabled
+    # the error back after the reboot (its cause persists): latched off again
+    state[0] = ServoState(hardware_error=HardwareError.OVERLOAD, torque_enabled=False,
+                          reboot_count=d.reboot_count)
+    assert d.hardware_error() == HardwareError.OVERLOAD
+    assert d.table.get("Torque Enable") == 0 and not d.command.torque_enabled
+
+
 PULSE = 2 * math.pi / 4096          # rad per Present Position count (X-series)
 RPM_UNIT = 0.229 * 2 * math.pi / 60  # rad/s per Profile Velocity count
 
