@@ -48,7 +48,7 @@ def test_a_firmware_spinning_without_blocking_is_stopped_by_the_watchdog(tmp_pat
     """)
     out = tmp_path / "run"
     r = merbench("run", "--clock", "lockstep", "--terrain", "flat", "--no-mocap", "--watchdog",
-                 "1", "--firmware", fw, "--out", str(out), "--quiet")
+                 "1", "--firmware", fw, "--out", str(out), "--quiet", "--no-plots")
     assert r.returncode == 3, r.stderr                 # a firmware failure
     s = summary(out)
     assert s["stop_reason"] == "firmware hung" and s["status"] != "running"
@@ -107,7 +107,7 @@ def test_cpu_scale_needs_lockstep(tmp_path):
 def test_a_hand_run_firmware_attaches_to_a_lockstep_serve(tmp_path):
     out = tmp_path / "serve"
     serve = subprocess.Popen([*MERBENCH, "serve", "--clock", "lockstep", "--terrain", "flat",
-                              "--no-mocap", "--out", str(out), "--quiet"],
+                              "--no-mocap", "--no-plots", "--out", str(out), "--quiet"],
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         attach_file = out / "attach.json"

@@ -28,7 +28,7 @@ def test_the_summary_gives_the_bus_reply_lateness(tmp_path, capsys):
     out = tmp_path / "run"
     fw = f"{shlex.quote(sys.executable)} -c {shlex.quote(SDK_FIRMWARE)} {{port}}"
     code = main(["run", "--out", str(out), "--terrain", "flat", "--start", "1,0,0", "--quiet",
-                 "--no-mocap", "--distance", "0", "--firmware", fw])
+                 "--no-mocap", "--no-plots", "--distance", "0", "--firmware", fw])
     s = json.loads((out / "summary.json").read_text())
     assert code == 0 and s["firmware_exit_code"] == 0
     r = s["bus"]["reply_lateness_ms"]
@@ -62,7 +62,7 @@ def test_a_reply_later_than_the_sdk_timeout_is_an_event(tmp_path, monkeypatch):
     monkeypatch.setitem(CLOCKS, "stalling", lambda arg, realtime=True: StallingClock())
     fw = f"{shlex.quote(sys.executable)} -c {shlex.quote(SDK_FIRMWARE)} {{port}}"
     cfg = RunConfig(run_dir=tmp_path / "r", terrain="flat", start=(1.0, 0.0, 0.0), progress=False,
-                    firmware=fw, duration=20, distance=None, mocap=False, clock="stalling",
+                    firmware=fw, duration=20, distance=None, mocap=False, plots=False, clock="stalling",
                     rt_priority=0)
     res = Run(cfg).execute()
     s = res.summary

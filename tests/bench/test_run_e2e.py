@@ -244,7 +244,7 @@ def test_duty_factor_is_half_without_and_lower_with_a_vertical_wave(flat_open, t
     assert d0 == pytest.approx(0.5, abs=0.05)
     # two periods suffice: in open loop every period lifts the feet alike
     res = run(tmp_path, "ap20", terrain="flat", start=FLAT_START, firmware_mode="open",
-              firmware_args="--ap pi/9 --cycles 2", distance=None, duration=30)
+              firmware_args="--ap pi/9 --cycles 2", distance=None, duration=30, plots=False)
     d1 = res.summary["duty_factor"]
     # the vertical wave lifts each foot for part of its stance: well below (0.33 here)
     assert d1 < d0 - 0.1, (d0, d1)
@@ -253,7 +253,7 @@ def test_duty_factor_is_half_without_and_lower_with_a_vertical_wave(flat_open, t
 
 def test_siso_raises_the_vertical_wave_when_feet_miss_contact_on_rg032(tmp_path):
     res = run(tmp_path, "siso", terrain="rg032", seed=3, firmware_mode="siso",
-              firmware_args="--cycles 3", distance=None, duration=30)
+              firmware_args="--cycles 3", distance=None, duration=30, plots=False)
     p = periods(res.run_dir)
     assert len(p) == 3
     # d_hat from the wire: the Contact Masks the hub sent, one per control tick, split
@@ -439,7 +439,7 @@ def test_serve_answers_an_external_firmware_until_ctrl_c(tmp_path):
     link, out = tmp_path / "ttyMER0", tmp_path / "serve"
     p = subprocess.Popen([sys.executable, "-m", "bench.cli", "serve", "--terrain", "flat",
                           "--start", "1.0,0,0", "--link", str(link), "--out", str(out),
-                          "--quiet", "--no-mocap"],
+                          "--quiet", "--no-mocap", "--no-plots"],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         line = ""
@@ -506,7 +506,8 @@ def test_a_watchdog_expiry_and_an_overload_in_a_run(tmp_path):
     script = tmp_path / "fw.py"
     script.write_text(WATCHDOG_FIRMWARE)
     res = run(tmp_path, "wd", terrain="flat", start=FLAT_START, mocap=False, rt_priority=0,
-              firmware=f"{sys.executable} {script} {{port}}", distance=None, duration=3.0)
+              firmware=f"{sys.executable} {script} {{port}}", distance=None, duration=3.0,
+              plots=False)
     assert res.summary["stop_reason"] == "duration"
     ev = events(res.run_dir)
     wd = [e for e in ev if e["kind"] == "watchdog_expired"]
@@ -574,7 +575,7 @@ def test_rt_priority_0_and_no_pin_are_in_the_summary(tmp_path):
 
     quiet = f"{sys.executable} -c 'import time; time.sleep(30)' {{port}}"
     base = ["run", "--terrain", "flat", "--start", "1.0,0,0", "--no-mocap", "--quiet",
-            "--distance", "0", "--duration", "0.3", "--firmware", quiet]
+            "--distance", "0", "--duration", "0.3", "--no-plots", "--firmware", quiet]
     assert main([*base, "--out", str(tmp_path / "rt0"), "--rt-priority", "0"]) == 0
     s = json.loads((tmp_path / "rt0" / "summary.json").read_text())
     assert (s["scheduler"], s["bus_scheduler"]) == ("normal", "normal")

@@ -22,7 +22,7 @@ FLAT_START = (1.0, 0.0, 0.0)
 def one_cycle(tmp_path, robot: str) -> dict:
     cfg = RunConfig(robot=robot, terrain="flat", start=FLAT_START, firmware_mode="open",
                     firmware_args="--cycles 1 --period 1", distance=None, duration=20,
-                    run_dir=tmp_path / "run", progress=False, mocap=False, clock="lockstep")
+                    run_dir=tmp_path / "run", progress=False, mocap=False, plots=False, clock="lockstep")
     res = Run(cfg).execute()
     summary = json.loads((res.run_dir / "summary.json").read_text())
     log = (res.run_dir / "firmware.log").read_text()

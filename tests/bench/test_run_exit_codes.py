@@ -17,7 +17,7 @@ pytestmark = pytest.mark.slow  # each exit code is a real `merbench run` in a ch
 
 PY = shlex.quote(sys.executable)
 QUICK = ["--terrain", "flat", "--start", "1.0,0,0", "--no-mocap", "--rt-priority", "0",
-         "--quiet", "--distance", "0"]
+         "--quiet", "--distance", "0", "--no-plots"]
 
 
 def firmware(code: str) -> str:

@@ -274,7 +274,7 @@ def test_a_registered_clock_serves_the_bus_in_the_worlds_process(tmp_path, monke
     out = tmp_path / "probe.json"
     fw = f"{shlex.quote(sys.executable)} -c {shlex.quote(PROBE)} {{port}} {shlex.quote(str(out))}"
     cfg = RunConfig(run_dir=tmp_path / "r", terrain="flat", start=(1.0, 0.0, 0.0), progress=False,
-                    firmware=fw, duration=30, distance=None, mocap=False,
+                    firmware=fw, duration=30, distance=None, mocap=False, plots=False,
                     clock="wall-in-world", rt_priority=0)
     res = Run(cfg).execute()
     s = res.summary

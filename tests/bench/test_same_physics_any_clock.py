@@ -26,7 +26,7 @@ def _run(out, clock):
     return subprocess.Popen(
         [sys.executable, "-m", "bench.cli", "run", "--clock", clock, "--terrain", "flat",
          "--start", "1.0,0,0", "--mode", "open", "--firmware-args", "--ap 0 --cycles 1",
-         "--distance", "0", "--duration", "30", "--no-mocap", "--out", str(out), "--quiet"],
+         "--distance", "0", "--duration", "30", "--no-mocap", "--no-plots", "--out", str(out), "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 

@@ -16,7 +16,7 @@ def test_serve_measures_the_gait_of_a_firmware_started_by_hand(tmp_path):
     link, out = tmp_path / "ttyMER0", tmp_path / "serve"
     p = subprocess.Popen([sys.executable, "-m", "bench.cli", "serve", "--terrain", "flat",
                           "--start", "1.0,0,0", "--link", str(link), "--out", str(out),
-                          "--quiet", "--no-mocap"],
+                          "--quiet", "--no-mocap", "--no-plots"],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         line, deadline = "", time.monotonic() + 30
