@@ -117,7 +117,7 @@ def test_the_mavlink_stream_binds_loopback_or_the_interface_to_a_named_receiver(
         assert bound_sockets([os.getpid()]) == [("udp", other)]
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # a lockstep run of 3 s of sim time with MAVLink and NatNet on
 def test_a_run_with_mavlink_and_natnet_listens_on_loopback_only(tmp_path):
     """The run's mocap stream, the reference firmware's telemetry socket (it hears its
     copy of the stream on a port of its own) and the NatNet server at its default

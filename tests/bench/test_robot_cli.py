@@ -28,6 +28,7 @@ def test_canonical_regeneration_into_a_folder(tmp_path):
         [f"mer_n{n}_point" for n in range(3, 9)] + ["mer_n5_cleg", "mer_n6_cleg"])
 
 
+@pytest.mark.slow  # one robot's geometric-mechanics prediction (A_SC, A_b*, the stride)
 def test_inspect_prints_ids_lengths_and_a_sc(capsys):
     assert main(["robot", "inspect", "mer_n6_point"]) == 0
     out = capsys.readouterr().out
@@ -53,7 +54,7 @@ def test_unknown_robot_is_one_line_and_exit_2(capsys):
     assert len(err) == 1 and "unknown robot" in err[0]
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # a full geometric-mechanics prediction for each of the 9 canonical robots
 def test_inspect_reports_a_sc_and_a_b_star_of_every_canonical_robot_as_documented(capsys):
     # urdf/README.md's table is what inspect prints, for every canonical robot
     import re

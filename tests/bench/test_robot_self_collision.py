@@ -78,7 +78,7 @@ def test_a_sc_zero_when_feet_collide_standing_still():
     assert a_sc(spec.geometry) == 0.0
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # the self-collision search of every canonical robot
 def test_readme_table_matches_the_computation():
     text = (urdf_dir() / "README.md").read_text()
     for name in canonical_names():

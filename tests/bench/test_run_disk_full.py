@@ -44,7 +44,7 @@ def check(out, r):
     assert not (out / ".reserve").exists()
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # a lockstep run with mocap until 1 MiB of logs: a few s of sim time
 def test_a_file_size_limit_ends_the_run_with_a_clear_event(tmp_path):
     out = tmp_path / "run"
     r = run(out, preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (LIMIT, LIMIT)))
@@ -65,7 +65,7 @@ def small_disk(tmp_path):
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # the same run, until a 2 MiB tmpfs fills
 def test_a_full_disk_ends_the_run_with_a_clear_event(small_disk):
     out = small_disk / "run"
     check(out, run(out))

@@ -108,7 +108,7 @@ def wait_for(what, proc, until=None, held=None, tag=""):
         time.sleep(0.02)
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # an unkilled lockstep run, then runs killed at random moments
 def test_sigkill_at_random_moments_leaves_a_readable_run_and_nothing_else(tmp_path):
     # One unkilled run: how long its start-up (until the run directory appears) and the
     # rest take here, now. A kill moment u, uniform over the whole, lands in the
