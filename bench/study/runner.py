@@ -245,7 +245,12 @@ def _run_ray(todo: list[Trial], out: Path, workers: int, address: str | None,
                               "configure_logging": False}
         if address is None:
             kw["num_cpus"] = workers
-        ray.init(address=address, **kw)
+        try:
+            ray.init(address=address, **kw)
+        except Exception as e:   # a cluster not there, a local instance that did not start
+            where = f"reach the Ray cluster at {address}" if address else "start a local Ray instance"
+            raise MerbenchError(f"--backend ray: could not {where}: {type(e).__name__}: "
+                                f"{str(e).splitlines()[0] if str(e) else ''}") from None
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(trial_mod.run_trial_retrying)
         pending = {remote.remote(t.to_dict(), str(out), retries): t for t in todo}

@@ -18,6 +18,7 @@ import pandas as pd
 import pytest
 
 from bench.robot import load_robot
+from firmware_bridge.errors import MerbenchError
 from bench.study.trial import default_clock
 from bench.terrain import load_terrain
 from bench.world import random_start
@@ -173,3 +174,20 @@ def test_ray_gives_the_same_trials(pool_run, spec_dir):
         assert ray_df[measured].sort_values(key).values.tolist() == \
             pool_df[measured].sort_values(key).values.tolist()
     assert json.loads((out / "study.json").read_text())["sessions"][-1]["backend"] == "ray"
+
+
+def test_a_ray_instance_that_cannot_be_reached_is_one_line_not_a_traceback(spec_dir, monkeypatch):
+    ray = pytest.importorskip("ray")
+    from bench.study.runner import run_study
+    from bench.study.spec import load_study
+
+    def refuse(*a, **k):
+        raise ConnectionError("Could not find any running Ray instance.\nmore detail")
+
+    monkeypatch.setattr(ray, "init", refuse)
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    with pytest.raises(MerbenchError) as e:
+        run_study(load_study(spec_dir / "small.toml"), spec_dir / "unreachable", workers=1,
+                  backend="ray", address="10.0.0.1:6379", progress=False)
+    assert str(e.value) == ("--backend ray: could not reach the Ray cluster at 10.0.0.1:6379: "
+                            "ConnectionError: Could not find any running Ray instance.")
