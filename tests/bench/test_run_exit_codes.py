@@ -95,7 +95,11 @@ def test_a_firmware_that_exits_0_completes_the_run_and_its_cpu_is_its_own_tree(t
     assert (code, s["stop_reason"], s["firmware_exit_code"]) == (0, "firmware exited", 0)
     cpu = s["cpu"]["firmware_s"]
     assert 0.3 <= cpu < 0.7, cpu            # the burn, plus two interpreters' start-up
-    assert s["cpu"]["firmware_fraction"] == pytest.approx(cpu / s["wall_time_s"], abs=2e-3)
+    # the summary rounds seconds and fractions to 3 decimals: the fraction from the rounded
+    # figures is within what those roundings allow (a run of half a second: 0.0025)
+    wall = s["wall_time_s"]
+    frac = cpu / wall
+    assert s["cpu"]["firmware_fraction"] == pytest.approx(frac, abs=5e-4 + 5e-4 * (1 + frac) / wall)
 
 
 def test_a_firmware_that_fails_its_shutdown_exits_3(tmp_path):
